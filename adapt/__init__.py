@@ -1,0 +1,1 @@
+"""adahvla-jax: adapt."""

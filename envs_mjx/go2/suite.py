@@ -1,0 +1,194 @@
+"""The navila-lh suite: 50 long-horizon instances over 8 procedural layouts, a fixed 10/40 split.
+
+The suite is a versioned data file (``data/navila_lh_v1.json``) written by this module's generator;
+loading never regenerates it, so results stay comparable across versions of the generator.
+
+    python -m envs_mjx.go2.suite --write     # regenerate the data file (changes the suite!)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from envs_mjx.go2.layouts import SHAPES, make_layout
+from envs_mjx.go2.nav_task import (ROBOT_RADIUS, Geodesic, doorway_goal, landmark_goal, line_of_sight,
+                                   segment_clearance)
+
+DATA = Path(__file__).parent / "data"
+SUITE_FILE = DATA / "navila_lh_v1.json"
+VERSION = "navila-lh/1"
+N_INSTANCES, N_ADAPT = 50, 10
+MAX_SIM_SECONDS, MAX_DECISIONS = 180.0, 128
+
+_WALK = ("walk to the {t}", "head to the {t}", "go to the {t}", "pass by the {t}")
+_STOP = ("stop by the {t}", "wait next to the {t}", "stop at the {t}")
+_DOOR = ("go through the {t} into the {room}", "leave the {here} through the {t}",
+         "walk through the {t}")
+
+
+def _turn_word(heading, direction):
+    d = math.atan2(direction[1], direction[0]) - heading
+    d = (d + math.pi) % (2 * math.pi) - math.pi
+    if abs(d) < math.radians(35):
+        return ""
+    if abs(d) > math.radians(135):
+        return "turn around"
+    return "turn left" if d > 0 else "turn right"
+
+
+def _free_start(layout, rng, room):
+    x0, y0, x1, y1 = layout["rooms"][room]["rect"]
+    for _ in range(200):
+        p = rng.uniform([x0 + 0.7, y0 + 0.7], [x1 - 0.7, y1 - 0.7])
+        if segment_clearance(layout, p, p + 1e-3) > 0.5:
+            return p
+    return None
+
+
+def _leg_ok(layout, a, goal, landmark_index=None):
+    """The next goal is visible and reachable in a straight line from a (what a local skill needs)."""
+    a = np.asarray(a, float)
+    target, point = np.array(goal["target"]), np.array(goal["point"])
+    n_walls = len(layout["walls"])
+    ignore = None if landmark_index is None else n_walls + landmark_index
+    if not line_of_sight(layout, a, target, ignore=ignore):
+        return False
+    if goal["kind"] == "doorway":
+        return (segment_clearance(layout, a, target) > ROBOT_RADIUS
+                and segment_clearance(layout, target, point) > ROBOT_RADIUS)
+    lm = layout["landmarks"][landmark_index]
+    facing = np.array([math.cos(lm["yaw"]), math.sin(lm["yaw"])])
+    approach = (a - target) / max(np.linalg.norm(a - target), 1e-9)
+    return (np.dot(approach, facing) > math.cos(math.radians(50))
+            and np.linalg.norm(a - point) > 1.2
+            and segment_clearance(layout, a, point) > ROBOT_RADIUS)
+
+
+def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | None:
+    rooms = layout["rooms"]
+    adj = {k: [] for k in range(len(rooms))}
+    for door in layout["doorways"]:
+        a, b = door["rooms"]
+        adj[a].append((b, door))
+        adj[b].append((a, door))
+    room = int(rng.integers(len(rooms)))
+    start = _free_start(layout, rng, room)
+    if start is None:
+        return None
+    yaw = float(rng.uniform(-math.pi, math.pi))
+    n_doors = int(rng.integers(1, 3))
+    goals, clauses = [], []
+    pos, heading, visited = start, yaw, {room}
+
+    def add(goal, template, **fmt):
+        nonlocal pos, heading
+        lm_index = None
+        if goal["kind"] == "landmark":
+            lm_index = next(k for k, lm in enumerate(layout["landmarks"])
+                            if (lm["cls"], lm["color"]) == (goal["cls"], goal["color"]))
+        if not _leg_ok(layout, pos, goal, lm_index):
+            return False
+        direction = np.array(goal["target"]) - pos
+        turn = _turn_word(heading, direction)
+        text = template.format(t=f"{goal['color']} {goal['cls']}", **fmt)
+        goal["clause"] = text
+        clauses.append(f"{turn} and {text}" if turn else text)
+        goals.append(goal)
+        heading = math.atan2(*(np.array(goal["point"]) - pos)[::-1])
+        pos = np.array(goal["point"])
+        return True
+
+    lms_in = lambda r: [lm for lm in layout["landmarks"] if lm["room"] == r]  # noqa: E731
+    if lms_in(room) and rng.random() < 0.5:
+        lm = lms_in(room)[rng.integers(len(lms_in(room)))]
+        if not add(landmark_goal(lm), _WALK[rng.integers(len(_WALK))]):
+            return None
+    for k in range(n_doors):
+        options = [(r, d) for r, d in adj[room] if r not in visited]
+        if not options:
+            break
+        nxt, door = options[rng.integers(len(options))]
+        template = _DOOR[rng.integers(len(_DOOR))]
+        if not add(doorway_goal(layout, door, room), template, room=rooms[nxt]["name"],
+                   here=rooms[room]["name"]):
+            return None
+        room = nxt
+        visited.add(room)
+        last = k == n_doors - 1 or not [r for r, _ in adj[room] if r not in visited]
+        cands = lms_in(room)
+        if cands and not last and rng.random() < 0.4:
+            lm = cands[rng.integers(len(cands))]
+            if not add(landmark_goal(lm), _WALK[rng.integers(len(_WALK))]):
+                return None
+    finals = [lm for lm in lms_in(room)
+              if all((g["cls"], g["color"]) != (lm["cls"], lm["color"]) for g in goals)]
+    if not finals:
+        return None
+    if not add(landmark_goal(finals[rng.integers(len(finals))]), _STOP[rng.integers(len(_STOP))]):
+        return None
+    if len(goals) < 3:
+        return None
+    text = ", ".join(clauses[:-1]) + ", then " + clauses[-1]
+    shortest = Geodesic(layout, goals[-1]["point"])(start)
+    if not math.isfinite(shortest):
+        return None
+    return {"id": iid, "layout": layout["name"], "start": [float(start[0]), float(start[1]), yaw],
+            "instruction": text[0].upper() + text[1:] + ".", "goals": goals,
+            "shortest_path": round(float(shortest), 3)}
+
+
+def generate(seed: int = 2026) -> dict:
+    rng = np.random.default_rng(seed)
+    layouts = [make_layout(f"L{k}-{shape}", shape, seed + k) for k, shape in enumerate(SHAPES)]
+    instances, attempts = [], 0
+    while len(instances) < N_INSTANCES:
+        layout = layouts[len(instances) % len(layouts)]
+        attempts += 1
+        if attempts > 100_000:
+            raise RuntimeError("instance generation did not converge; check the layouts")
+        inst = make_instance(layout, rng, f"nav-{len(instances):03d}")
+        if inst is not None:
+            instances.append(inst)
+    order = list(np.random.default_rng(seed + 1).permutation(N_INSTANCES))
+    adapt = sorted(instances[k]["id"] for k in order[:N_ADAPT])
+    test = sorted(instances[k]["id"] for k in order[N_ADAPT:])
+    return {"version": VERSION, "seed": seed, "max_sim_seconds": MAX_SIM_SECONDS,
+            "max_decisions": MAX_DECISIONS, "layouts": layouts, "instances": instances,
+            "splits": {"adapt": adapt, "test": test}}
+
+
+@lru_cache(maxsize=None)
+def load(path: str | None = None) -> dict:
+    p = Path(path) if path else SUITE_FILE
+    if not p.exists():
+        raise FileNotFoundError(f"suite data file {p} is missing; regenerate it with "
+                                f"`python -m envs_mjx.go2.suite --write`")
+    data = json.loads(p.read_text())
+    if data.get("version") != VERSION:
+        raise ValueError(f"{p} holds suite version {data.get('version')!r}, expected {VERSION!r}")
+    return data
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--write", action="store_true", help="regenerate the data file")
+    ap.add_argument("--seed", type=int, default=2026)
+    args = ap.parse_args(argv)
+    data = generate(args.seed)
+    if args.write:
+        DATA.mkdir(exist_ok=True)
+        SUITE_FILE.write_text(json.dumps(data, indent=1))
+        print(f"wrote {SUITE_FILE}: {len(data['instances'])} instances, {len(data['layouts'])} layouts")
+    else:
+        for inst in data["instances"][:5]:
+            print(inst["id"], inst["layout"], inst["instruction"])
+
+
+if __name__ == "__main__":
+    main()

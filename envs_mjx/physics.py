@@ -1,0 +1,200 @@
+"""One physics interface, two engines: MJX (vmapped JAX, for accelerators) and the C engine (batched
+over threads with ``mujoco.rollout``, for CPU hosts). Same MJCF, same per-instance model fields,
+same ray-cast camera.
+
+Per-instance models: every instance shares the compiled model's structure; the fields in
+``fields`` ([B, ...] arrays, e.g. geom poses of its layout) are what differ. MJX vmaps over them
+as a batched model; the C engine keeps one MjModel per instance.
+
+``MjxPhysics`` methods are pure JAX (no jit here: the rollout engine decides what to jit).
+``CPhysics`` methods are host code over numpy arrays.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+BACKENDS = ("mjx", "mujoco")
+_STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+
+
+def default_backend() -> str:
+    """`mjx` when JAX sees an accelerator, else the C engine (MJX on a CPU is 10-20x slower)."""
+    import jax
+    return "mjx" if jax.default_backend() in ("gpu", "tpu", "cuda", "rocm") else "mujoco"
+
+
+def check_backend(name: str) -> str:
+    if name not in BACKENDS:
+        raise ValueError(f"unknown physics backend {name!r}; known: {', '.join(BACKENDS)}")
+    return name
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A ray-cast camera fixed to one body: ray directions [R, 3] in that body's frame."""
+
+    body: int
+    offset: np.ndarray  # [3] in the body frame
+    rays: np.ndarray  # [R, 3] unit vectors in the body frame
+    geomgroup: tuple  # which geom groups the camera sees
+    range: float  # distance reported where nothing is hit
+
+
+class MjxPhysics:
+    """MJX (JAX implementation). Data is an ``mjx.Data`` with a leading batch axis."""
+
+    def __init__(self, model: mujoco.MjModel, fields: dict, camera: Camera):
+        import jax
+        import jax.numpy as jnp
+        from mujoco import mjx
+        self.mj_model = model
+        self.batch = len(next(iter(fields.values())))
+        base = mjx.put_model(model)
+        batched = {k: jnp.asarray(v, dtype=getattr(base, k).dtype) for k, v in fields.items()}
+        self.model = base.tree_replace(batched)
+        axes = jax.tree_util.tree_map(lambda _: None, base)
+        self.model_axes = axes.tree_replace({k: 0 for k in fields})
+        self.camera = camera
+        self._rays = jnp.asarray(camera.rays, jnp.float32)
+        self._offset = jnp.asarray(camera.offset, jnp.float32)
+
+    def init(self, qpos: np.ndarray):
+        """Batched data at rest with the given qpos [B, nq], kinematics done."""
+        import jax
+        import jax.numpy as jnp
+        from mujoco import mjx
+
+        def one(m, q):
+            d = mjx.make_data(m)
+            return mjx.forward(m, d.replace(qpos=q))
+        return jax.vmap(one, in_axes=(self.model_axes, 0))(self.model, jnp.asarray(qpos, jnp.float32))
+
+    def step(self, data, ctrl, nsub: int):
+        """Hold ctrl [B, nu] for nsub physics steps."""
+        import jax
+        from mujoco import mjx
+
+        def one(m, d, u):
+            d = d.replace(ctrl=u)
+            return jax.lax.fori_loop(0, nsub, lambda _, x: mjx.step(m, x), d)
+        return jax.vmap(one, in_axes=(self.model_axes, 0, 0))(self.model, data, ctrl)
+
+    def qpos(self, data):
+        return data.qpos
+
+    def qvel(self, data):
+        return data.qvel
+
+    def body_pose(self, data, body: int):
+        return data.xpos[:, body], data.xmat[:, body]
+
+    def cast(self, data):
+        """Camera rays for the whole batch: geom ids [B, R] (-1: none) and distances [B, R]."""
+        import jax
+        import jax.numpy as jnp
+        from mujoco import mjx
+        cam = self.camera
+        pos, mat = self.body_pose(data, cam.body)
+
+        def one(m, d, p, r):
+            origin = p + r @ self._offset
+            dirs = self._rays @ r.T
+            dist, gid = jax.vmap(lambda v: mjx.ray(m, d, origin, v, cam.geomgroup, True, cam.body))(dirs)
+            return gid, jnp.where(gid < 0, cam.range, jnp.minimum(dist, cam.range))
+        return jax.vmap(one, in_axes=(self.model_axes, 0, 0, 0))(self.model, data, pos, mat)
+
+
+class CPhysics:
+    """The C engine: per-instance MjModels, states as a [B, nstate] numpy array, threads for the
+    batch (``mujoco.rollout``)."""
+
+    def __init__(self, model: mujoco.MjModel, fields: dict, camera: Camera, nthread: int | None = None):
+        from mujoco import rollout
+        self.mj_model = model
+        self.batch = len(next(iter(fields.values())))
+        self.models = []
+        for b in range(self.batch):
+            m = copy.deepcopy(model)
+            for k, v in fields.items():
+                getattr(m, k)[:] = v[b]
+            self.models.append(m)
+        self.nthread = nthread or max(1, min(os.cpu_count() or 1, 8))
+        self._datas = [mujoco.MjData(model) for _ in range(self.nthread)]
+        self._scratch = mujoco.MjData(model)
+        self._rollout = rollout.Rollout(nthread=self.nthread)
+        self.nstate = mujoco.mj_stateSize(model, _STATE)
+        self.camera = camera
+        self._geomgroup = np.array(camera.geomgroup, np.uint8)
+
+    def close(self):
+        self._rollout.close()
+
+    def init(self, qpos: np.ndarray) -> np.ndarray:
+        state = np.zeros((self.batch, self.nstate))
+        for b, m in enumerate(self.models):
+            d = self._scratch
+            mujoco.mj_resetData(m, d)
+            d.qpos[:] = qpos[b]
+            mujoco.mj_forward(m, d)
+            mujoco.mj_getState(m, d, state[b], _STATE)
+        return state
+
+    def step(self, state: np.ndarray, ctrl: np.ndarray, nsub: int, active: np.ndarray | None = None):
+        """Hold ctrl [B, nu] for nsub steps; instances where active is False are not stepped."""
+        idx = np.arange(self.batch) if active is None else np.flatnonzero(active)
+        if len(idx) == 0:
+            return state
+        models = [self.models[i] for i in idx]
+        control = np.repeat(np.asarray(ctrl, np.float64)[idx, None, :], nsub, axis=1)
+        out, _ = self._rollout.rollout(models, self._datas, state[idx], control)
+        state = state.copy()
+        state[idx] = out[:, -1]
+        return state
+
+    def _slice(self, state, start, size):
+        return state[:, start:start + size]
+
+    def qpos(self, state):
+        return state[:, 1:1 + self.mj_model.nq]  # the full-physics state starts with time
+
+    def qvel(self, state):
+        nq = self.mj_model.nq
+        return state[:, 1 + nq:1 + nq + self.mj_model.nv]
+
+    def _kinematics(self, b, row):
+        d = self._scratch
+        mujoco.mj_setState(self.models[b], d, row, _STATE)
+        mujoco.mj_kinematics(self.models[b], d)
+        return d
+
+    def body_pose(self, state, body: int):
+        pos = np.zeros((self.batch, 3))
+        mat = np.zeros((self.batch, 3, 3))
+        for b in range(self.batch):
+            d = self._kinematics(b, state[b])
+            pos[b], mat[b] = d.xpos[body], d.xmat[body].reshape(3, 3)
+        return pos, mat
+
+    def cast(self, state, active: np.ndarray | None = None):
+        cam = self.camera
+        nray = len(cam.rays)
+        gid = np.full((self.batch, nray), -1, np.int32)
+        dist = np.full((self.batch, nray), cam.range)
+        for b in range(self.batch):
+            if active is not None and not active[b]:
+                continue
+            d = self._kinematics(b, state[b])
+            r = d.xmat[cam.body].reshape(3, 3)
+            origin = d.xpos[cam.body] + r @ cam.offset
+            vec = np.ascontiguousarray((cam.rays @ r.T).reshape(-1))
+            g, dd = gid[b], np.empty(nray)
+            mujoco.mj_multiRay(self.models[b], d, origin, vec, self._geomgroup, 1, cam.body, g, dd,
+                               None, nray, cam.range)
+            dist[b] = np.where(g < 0, cam.range, np.minimum(dd, cam.range))
+        return gid, dist
