@@ -153,8 +153,13 @@ class CPhysics:
         models = [self.models[i] for i in idx]
         control = np.repeat(np.asarray(ctrl, np.float64)[idx, None, :], nsub, axis=1)
         out, _ = self._rollout.rollout(models, self._datas, state[idx], control)
+        # The C engine resets an instance whose accelerations blow up (time restarts at 0); mark
+        # it as non-finite so the rollout engine fails that instance instead of teleporting it.
+        expected = state[idx, 0] + nsub * self.mj_model.opt.timestep
+        blown = ~(out[:, -1, 0] > expected - 0.5 * self.mj_model.opt.timestep)
         state = state.copy()
         state[idx] = out[:, -1]
+        state[idx[blown]] = np.nan
         return state
 
     def _slice(self, state, start, size):

@@ -22,6 +22,7 @@ RAIL_RADIUS = 0.15  # collision capsule along a wall at trunk height (visual wal
 RAIL_HEIGHT = 0.30
 DOOR_WIDTH = 1.2
 MAT_HALF = (0.45, 0.30, 0.01)  # doorway floor mat, visible to the camera, never collides
+POST_HALF = (0.06, 0.12, 0.45)  # door jambs in the doorway's colour (camera only)
 PARK_Z = -50.0  # where unused slots wait
 
 # Landmark classes: half-extents (x along its facing wall, y depth, z height), stop distance.

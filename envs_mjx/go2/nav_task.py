@@ -20,7 +20,7 @@ from envs_mjx.go2.layouts import bounds, landmark_corners, landmark_facing, room
 
 GRID = 0.1  # metres per cell of the occupancy grid
 ROBOT_RADIUS = 0.28
-GOAL_RADIUS = {"doorway": 1.0, "landmark": 1.0}
+GOAL_RADIUS = {"doorway": 1.0, "landmark": 1.2}
 
 
 # ---- geometry -----------------------------------------------------------------------------------

@@ -65,7 +65,7 @@ def _leg_ok(layout, a, goal, landmark_index=None):
     lm = layout["landmarks"][landmark_index]
     facing = np.array([math.cos(lm["yaw"]), math.sin(lm["yaw"])])
     approach = (a - target) / max(np.linalg.norm(a - target), 1e-9)
-    return (np.dot(approach, facing) > math.cos(math.radians(50))
+    return (np.dot(approach, facing) > math.cos(math.radians(40))
             and np.linalg.norm(a - point) > 1.2
             and segment_clearance(layout, a, point) > ROBOT_RADIUS)
 
@@ -148,7 +148,7 @@ def generate(seed: int = 2026) -> dict:
     layouts = [make_layout(f"L{k}-{shape}", shape, seed + k) for k, shape in enumerate(SHAPES)]
     instances, attempts = [], 0
     while len(instances) < N_INSTANCES:
-        layout = layouts[len(instances) % len(layouts)]
+        layout = layouts[attempts % len(layouts)]
         attempts += 1
         if attempts > 100_000:
             raise RuntimeError("instance generation did not converge; check the layouts")

@@ -51,6 +51,7 @@ class Slots:
     landmark_box: tuple
     landmark_rail: tuple
     mat: tuple
+    post: tuple  # two door posts per doorway: [(a, b), ...]
     floor: int
     trunk_body: int
     ngeom: int
@@ -90,6 +91,8 @@ def _add_slots(spec: mujoco.MjSpec) -> None:
         rail(f"landmark{k}_rail")
     for k in range(C.N_DOORWAYS):
         box(f"mat{k}", 1)
+        box(f"post{k}a", 1)
+        box(f"post{k}b", 1)
 
 
 def _base_body(spec: mujoco.MjSpec, trunk: list[tuple[float, np.ndarray]], mass: float) -> None:
@@ -144,10 +147,12 @@ def build_model(body: str) -> tuple[mujoco.MjModel, Slots]:
         landmark_box=tuple(gid(f"landmark{k}") for k in range(C.N_LANDMARKS)),
         landmark_rail=tuple(gid(f"landmark{k}_rail") for k in range(C.N_LANDMARKS)),
         mat=tuple(gid(f"mat{k}") for k in range(C.N_DOORWAYS)),
+        post=tuple((gid(f"post{k}a"), gid(f"post{k}b")) for k in range(C.N_DOORWAYS)),
         floor=gid("floor"), trunk_body=model.body("base").id, ngeom=model.ngeom)
     # Slots are compiled parked with an identity frame; the compiler would mark them as sharing
     # their body's rotation and the C engine would then ignore the per-layout geom_quat.
-    for g in slots.wall_box + slots.wall_rail + slots.landmark_box + slots.landmark_rail + slots.mat:
+    for g in slots.wall_box + slots.wall_rail + slots.landmark_box + slots.landmark_rail + slots.mat \
+            + sum(slots.post, ()):
         model.geom_sameframe[g] = 0
     return model, slots
 
@@ -193,7 +198,13 @@ def layout_arrays(model: mujoco.MjModel, slots: Slots, layout: dict) -> tuple[di
     for k, d in enumerate(layout["doorways"]):
         yaw = 0.0 if d["axis"] == "x" else math.pi / 2  # the mat spans the doorway's width
         place_box(slots.mat[k], d["center"], C.MAT_HALF, yaw, C.COLORS[d["color"]], z=C.MAT_HALF[2])
-        seg[slots.mat[k]] = C.semantic_code("doorway", d["color"])
+        code = C.semantic_code("doorway", d["color"])
+        seg[slots.mat[k]] = code
+        along = np.array([1.0, 0.0]) if d["axis"] == "x" else np.array([0.0, 1.0])
+        for g, side in zip(slots.post[k], (-1, 1)):  # coloured jambs: visible from across a room
+            xy = np.array(d["center"]) + side * (C.DOOR_WIDTH / 2 - C.POST_HALF[0]) * along
+            place_box(g, xy, C.POST_HALF, yaw, C.COLORS[d["color"]])
+            seg[g] = code
     for g in range(model.ngeom):  # bounding data the engines use for culling
         if f["geom_pos"][g, 2] != C.PARK_Z:
             size = f["geom_size"][g]

@@ -1,0 +1,206 @@
+"""Evaluate a harness on a suite split, all instances x repeats in one batch.
+
+    python -m adahvla_jax.evaluate --suite navila-lh --split test --harness initial --repeats 3 --out runs/initial
+    python -m adahvla_jax.evaluate --suite navila-lh --split adapt --harness path/to/my_harness.py --backend mjx
+
+Writes <out>/results.json (success_rate mean over repeats and its SD, SPL, navigation error, oracle
+success, per-repeat and per-instance outcomes, the resolved config), <out>/evidence/ (one msgpack
+per rollout, aligned by request id R_i) and <out>/trajectories.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+
+def _prepare_jax(backend: str | None) -> None:
+    # Must run before JAX starts: MJX on a CPU needs this flag for deep kinematic chains.
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "--xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+
+
+@dataclass(frozen=True)
+class HarnessConfig:
+    harness: str = "initial"
+    ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
+    reasoner: str = "grounded"
+    reasoner_error: float = 0.05
+    base_url: str = ""
+    model: str = ""
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    name: str = "navila-procedural"
+    noise: float = 0.04
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    env: object
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    harness: HarnessConfig = field(default_factory=HarnessConfig)
+    rollout: object = None
+    split: str = "test"
+    limit: int = 0
+
+
+ABLATIONS = ("task_plan", "buffer_reset", "recover", "completion", "compact_context")
+
+
+def harness_options(ablate) -> dict:
+    opts = {}
+    for a in ablate:
+        a = a.replace("-", "_").removeprefix("no_")
+        if a not in ABLATIONS:
+            raise ValueError(f"unknown ablation {a!r}; known: {', '.join(ABLATIONS)}")
+        opts[a] = a == "compact_context"  # compact context is switched on, the others off
+    return opts
+
+
+def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None):
+    if cfg.reasoner == "grounded":
+        from harness.reasoners.grounded import GroundedReasoner
+        return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
+    if cfg.reasoner == "openai":
+        if not cfg.base_url or not cfg.model:
+            raise ValueError("--reasoner openai needs --base-url and --model")
+        from harness.reasoners.openai_compat import OpenAIReasoner
+        return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key)
+    raise ValueError(f"unknown reasoner {cfg.reasoner!r}; known: grounded, openai")
+
+
+def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show_progress: bool = True) -> dict:
+    from tqdm import tqdm
+
+    from adahvla_jax import registry
+    from adahvla_jax.engine import Item, run_batch
+    from adahvla_jax.evidence import EvidenceLog
+    from adahvla_jax.summary import summarize
+    from harness.sandbox import revision_digest
+
+    suite = registry.load_suite(cfg.env.suite)
+    if cfg.split not in suite["splits"]:
+        raise ValueError(f"unknown split {cfg.split!r}; known: {', '.join(suite['splits'])}")
+    by_id = {i["id"]: i for i in suite["instances"]}
+    ids = suite["splits"][cfg.split][: cfg.limit or None]
+    path = registry.resolve_harness(cfg.harness.harness)
+    digest = revision_digest(path.read_text())
+    options = harness_options(cfg.harness.ablate)
+    items = [Item(f"{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options)
+             for r in range(cfg.rollout.repeats) for iid in ids]
+    executor = registry.make_executor(cfg.executor.name, **_executor_kwargs(cfg))
+    reasoner = make_reasoner(cfg.harness, cfg.rollout.seed, api_key)
+    evidence = EvidenceLog(out, items) if out else None
+    bar = tqdm(total=min(cfg.rollout.max_decisions, suite["max_decisions"]), unit="boundary", mininterval=2.0,
+               desc=f"{cfg.harness.harness} x {len(items)}", disable=not show_progress, file=sys.stderr)
+
+    def progress(R, n_active):
+        bar.update(1)
+        bar.set_postfix(active=n_active)
+    t0 = time.perf_counter()
+    outcomes = run_batch(items, suite, cfg.env, executor, {digest: str(path)}, reasoner, cfg.rollout,
+                         evidence, progress)
+    bar.close()
+    wall = time.perf_counter() - t0
+    results = summarize(outcomes, cfg.rollout.repeats)
+    results.update({"suite": suite["version"], "split": cfg.split, "harness": cfg.harness.harness,
+                    "harness_digest": digest, "wall_seconds": round(wall, 2),
+                    "config": _jsonable(asdict(cfg))})
+    if out:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "results.json").write_text(json.dumps(results, indent=1))
+        try:
+            from adahvla_jax.plots import plot_trajectories
+            plot_trajectories(out, suite, ids[:6])
+        except Exception as e:  # noqa: BLE001 - a plot must never lose the results
+            print(f"warning: trajectories plot failed: {e}", file=sys.stderr)
+    return results
+
+
+def _executor_kwargs(cfg: EvalConfig) -> dict:
+    if cfg.executor.name != "navila-procedural":
+        return {}
+    from executors.navila_procedural import NavilaConfig
+    return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m adahvla_jax.evaluate", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", default="navila-lh", help="suite name (default: navila-lh)")
+    ap.add_argument("--split", default="test", help="adapt (10 instances) or test (40)")
+    ap.add_argument("--harness", default="initial",
+                    help="initial, single-vla, or a path to a harness revision .py file")
+    ap.add_argument("--ablate", default="", help="comma list of runtime ablations: no-task-plan, "
+                    "no-buffer-reset, no-recover, no-completion, compact-context")
+    ap.add_argument("--repeats", type=int, default=3, help="repeats per instance (different seeds)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--body", choices=("base", "go2"), default="base",
+                    help="base: trunk on planar joints (fast); go2: legged Menagerie Go2")
+    ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None,
+                    help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
+    ap.add_argument("--executor", default="navila-procedural", help="registered executor name or module:attr")
+    ap.add_argument("--reasoner", choices=("grounded", "openai"), default="grounded")
+    ap.add_argument("--reasoner-error", type=float, default=0.05,
+                    help="error rate of the offline grounded reasoner")
+    ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
+    ap.add_argument("--model", default="", help="model name at --base-url")
+    ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
+    ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
+    ap.add_argument("--camera", default="40x30", help="camera resolution WxH")
+    ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    _prepare_jax(args.backend)
+    from adahvla_jax.summary import print_table
+    from adahvla_jax.engine import RolloutConfig
+    from envs_mjx.go2.nav_env import EnvConfig
+    from envs_mjx.physics import default_backend
+    try:
+        w, h = (int(v) for v in args.camera.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--camera must look like 40x30, got {args.camera!r}")
+    cfg = EvalConfig(
+        env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
+                      width=w, height=h),
+        executor=ExecutorConfig(name=args.executor),
+        harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
+                              reasoner=args.reasoner, reasoner_error=args.reasoner_error,
+                              base_url=args.base_url, model=args.model),
+        rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout),
+        split=args.split, limit=args.limit)
+    try:
+        results = evaluate(cfg, args.out, api_key=os.environ.get(args.api_key_env),
+                           show_progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, ImportError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print_table(results)
+    if args.out:
+        print(f"results: {args.out / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

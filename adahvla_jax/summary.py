@@ -1,0 +1,57 @@
+"""Aggregate rollout outcomes into the numbers a paper table reports (mean and SD over repeats)."""
+
+from __future__ import annotations
+
+from collections import Counter, defaultdict
+
+import numpy as np
+
+METRICS = ("success", "spl", "navigation_error", "oracle_success", "path_length")
+
+
+def _mean_sd(values) -> tuple[float, float]:
+    v = np.asarray(values, float)
+    if len(v) == 0:
+        return float("nan"), float("nan")
+    return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
+
+
+def summarize(outcomes, repeats: int) -> dict:
+    """Success rate counts a failed rollout (harness error, NaN physics) as unsuccessful, and the
+    failures are reported with their reasons; the other metrics average the rollouts that ran."""
+    per_repeat = defaultdict(list)
+    for o in outcomes:
+        per_repeat[o.repeat].append(o)
+    rows = []
+    for r in sorted(per_repeat):
+        os_ = per_repeat[r]
+        ran = [o for o in os_ if o.metrics]
+        row = {"repeat": r, "n": len(os_), "failed": sum(o.status == "failed" for o in os_),
+               "success_rate": float(np.mean([bool(o.metrics.get("success")) for o in os_]))}
+        for m in METRICS[1:]:
+            row[m] = float(np.mean([o.metrics[m] for o in ran])) if ran else float("nan")
+        rows.append(row)
+    out = {}
+    for m in ("success_rate",) + METRICS[1:]:
+        mean, sd = _mean_sd([row[m] for row in rows])
+        out[m], out[f"{m}_sd"] = mean, sd
+    reasons = Counter(o.reason.split(":")[0] for o in outcomes if o.status == "failed")
+    out.update({"repeats": repeats, "n_rollouts": len(outcomes),
+                "n_failed": int(sum(o.status == "failed" for o in outcomes)),
+                "failure_reasons": dict(reasons), "per_repeat": rows,
+                "per_instance": [o.to_json() for o in outcomes]})
+    return out
+
+
+def print_table(results: dict) -> None:
+    def f(m, pct=False):
+        k = 100.0 if pct else 1.0
+        return f"{results[m] * k:6.1f} ± {results[m + '_sd'] * k:4.1f}"
+    print(f"\n{results.get('harness', '')} on {results.get('suite', '')} / {results.get('split', '')}: "
+          f"{results['n_rollouts']} rollouts, {results['repeats']} repeats, "
+          f"{results['n_failed']} failed, {results.get('wall_seconds', 0):.0f} s")
+    print("  SR (%)          SPL (%)         NE (m)          OSR (%)         PL (m)")
+    print(f"  {f('success_rate', True)}   {f('spl', True)}   {f('navigation_error')}   "
+          f"{f('oracle_success', True)}   {f('path_length')}")
+    if results["failure_reasons"]:
+        print(f"  failures: {results['failure_reasons']}")
