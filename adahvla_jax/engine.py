@@ -19,7 +19,7 @@ from adahvla_jax.evidence import EvidenceLog
 from adahvla_jax.segment import make_segment
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2.nav_env import EnvConfig, NavBatch
-from envs_mjx.go2.nav_task import Geodesic, episode_metrics, goal_progress
+from envs_mjx.go2.nav_task import episode_metrics, goal_progress
 from executors.base import ACTIONS, Context
 from executors.locomotion import for_body
 from harness.api import Frame, Observation, Task
@@ -101,10 +101,6 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
         np.array([hash_seed(it.instance["id"], it.repeat) for it in items], np.uint32))
     carry = segment.init(keys)
-    geodesic = {}
-    for it in items:
-        if it.instance["id"] not in geodesic:
-            geodesic[it.instance["id"]] = Geodesic(layouts[it.instance["layout"]], it.instance["goals"][-1]["point"])
     outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
     frames: list[dict] = [{} for _ in items]
     truth = [{"instance": it.instance, "layout": layouts[it.instance["layout"]]} for it in items]
@@ -209,7 +205,7 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
         o = outcomes[b]
         path = np.array(paths[b])
         if o.status != "failed":
-            o.metrics = episode_metrics(it.instance, geodesic[it.instance["id"]], path, bool(declared[b]))
+            o.metrics = episode_metrics(it.instance, path, bool(declared[b]))
         o.goals_reached = goal_progress(it.instance, path)
         if evidence is not None:
             evidence.outcome(b, o.to_json(), path)

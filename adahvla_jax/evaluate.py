@@ -31,7 +31,7 @@ class HarnessConfig:
     harness: str = "initial"
     ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
     reasoner: str = "grounded"
-    reasoner_error: float = 0.05
+    reasoner_error: float = 0.2
     base_url: str = ""
     model: str = ""
 
@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
     ap.add_argument("--executor", default="navila-procedural", help="registered executor name or module:attr")
     ap.add_argument("--reasoner", choices=("grounded", "openai"), default="grounded")
-    ap.add_argument("--reasoner-error", type=float, default=0.05,
+    ap.add_argument("--reasoner-error", type=float, default=0.2,
                     help="error rate of the offline grounded reasoner")
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")

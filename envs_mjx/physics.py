@@ -47,7 +47,10 @@ class Camera:
 
 
 class MjxPhysics:
-    """MJX (JAX implementation). Data is an ``mjx.Data`` with a leading batch axis."""
+    """MJX (JAX implementation). Data is an ``mjx.Data`` with a leading batch axis.
+
+    The batched model is an explicit argument of every method, so one compiled program serves
+    any batch of instances with the same structure (layouts are data, not constants)."""
 
     def __init__(self, model: mujoco.MjModel, fields: dict, camera: Camera):
         import jax
@@ -61,10 +64,10 @@ class MjxPhysics:
         axes = jax.tree_util.tree_map(lambda _: None, base)
         self.model_axes = axes.tree_replace({k: 0 for k in fields})
         self.camera = camera
-        self._rays = jnp.asarray(camera.rays, jnp.float32)
-        self._offset = jnp.asarray(camera.offset, jnp.float32)
+        self._rays = np.asarray(camera.rays, np.float32)
+        self._offset = np.asarray(camera.offset, np.float32)
 
-    def init(self, qpos: np.ndarray):
+    def init(self, model, qpos):
         """Batched data at rest with the given qpos [B, nq], kinematics done."""
         import jax
         import jax.numpy as jnp
@@ -73,9 +76,9 @@ class MjxPhysics:
         def one(m, q):
             d = mjx.make_data(m)
             return mjx.forward(m, d.replace(qpos=q))
-        return jax.vmap(one, in_axes=(self.model_axes, 0))(self.model, jnp.asarray(qpos, jnp.float32))
+        return jax.vmap(one, in_axes=(self.model_axes, 0))(model, jnp.asarray(qpos, jnp.float32))
 
-    def step(self, data, ctrl, nsub: int):
+    def step(self, model, data, ctrl, nsub: int):
         """Hold ctrl [B, nu] for nsub physics steps."""
         import jax
         from mujoco import mjx
@@ -83,7 +86,7 @@ class MjxPhysics:
         def one(m, d, u):
             d = d.replace(ctrl=u)
             return jax.lax.fori_loop(0, nsub, lambda _, x: mjx.step(m, x), d)
-        return jax.vmap(one, in_axes=(self.model_axes, 0, 0))(self.model, data, ctrl)
+        return jax.vmap(one, in_axes=(self.model_axes, 0, 0))(model, data, ctrl)
 
     def qpos(self, data):
         return data.qpos
@@ -91,23 +94,21 @@ class MjxPhysics:
     def qvel(self, data):
         return data.qvel
 
-    def body_pose(self, data, body: int):
-        return data.xpos[:, body], data.xmat[:, body]
-
-    def cast(self, data):
+    def cast(self, model, data):
         """Camera rays for the whole batch: geom ids [B, R] (-1: none) and distances [B, R]."""
         import jax
         import jax.numpy as jnp
         from mujoco import mjx
         cam = self.camera
-        pos, mat = self.body_pose(data, cam.body)
+        rays, offset = jnp.asarray(self._rays), jnp.asarray(self._offset)
 
-        def one(m, d, p, r):
-            origin = p + r @ self._offset
-            dirs = self._rays @ r.T
+        def one(m, d):
+            p, r = d.xpos[cam.body], d.xmat[cam.body]
+            origin = p + r @ offset
+            dirs = rays @ r.T
             dist, gid = jax.vmap(lambda v: mjx.ray(m, d, origin, v, cam.geomgroup, True, cam.body))(dirs)
             return gid, jnp.where(gid < 0, cam.range, jnp.minimum(dist, cam.range))
-        return jax.vmap(one, in_axes=(self.model_axes, 0, 0, 0))(self.model, data, pos, mat)
+        return jax.vmap(one, in_axes=(self.model_axes, 0))(model, data)
 
 
 class CPhysics:
@@ -162,9 +163,6 @@ class CPhysics:
         state[idx[blown]] = np.nan
         return state
 
-    def _slice(self, state, start, size):
-        return state[:, start:start + size]
-
     def qpos(self, state):
         return state[:, 1:1 + self.mj_model.nq]  # the full-physics state starts with time
 
@@ -177,14 +175,6 @@ class CPhysics:
         mujoco.mj_setState(self.models[b], d, row, _STATE)
         mujoco.mj_kinematics(self.models[b], d)
         return d
-
-    def body_pose(self, state, body: int):
-        pos = np.zeros((self.batch, 3))
-        mat = np.zeros((self.batch, 3, 3))
-        for b in range(self.batch):
-            d = self._kinematics(b, state[b])
-            pos[b], mat[b] = d.xpos[body], d.xmat[body].reshape(3, 3)
-        return pos, mat
 
     def cast(self, state, active: np.ndarray | None = None):
         cam = self.camera

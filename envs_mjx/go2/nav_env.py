@@ -51,6 +51,8 @@ class NavBatch:
         self.batch = len(instances)
 
     def init(self):
+        if self.config.backend == "mjx":
+            return self.physics.init(self.physics.model, self.qpos0)
         return self.physics.init(self.qpos0)
 
     def close(self):
@@ -58,10 +60,10 @@ class NavBatch:
             self.physics.close()
 
     # ---- sensing ------------------------------------------------------------------------------
-    def frames_jax(self, data, seg_table):
+    def frames_jax(self, model, data, seg_table):
         """Pure JAX: segmentation [B, H, W] int16, depth [B, H, W], geom ids [B, H*W]."""
         import jax.numpy as jnp
-        gid, dist = self.physics.cast(data)
+        gid, dist = self.physics.cast(model, data)
         seg = jnp.where(gid >= 0, jnp.take_along_axis(seg_table, jnp.maximum(gid, 0), axis=1), C.SEG_NONE)
         shape = (gid.shape[0], self.config.height, self.config.width)
         return seg.reshape(shape).astype(jnp.int16), dist.reshape(shape).astype(jnp.float32), gid
@@ -86,11 +88,12 @@ class NavBatch:
     # ---- state read-out -----------------------------------------------------------------------
     def pose2d(self, qpos) -> np.ndarray:
         """[B, 3] x, y, yaw of the trunk from qpos (numpy or JAX arrays)."""
-        q = qpos
-        if self.config.body == "base":
-            return q[:, :3]
         import jax.numpy as jnp
-        xp = jnp if not isinstance(q, np.ndarray) else np
+        q = qpos
+        xp = np if isinstance(q, np.ndarray) else jnp
+        if self.config.body == "base":
+            yaw = xp.arctan2(xp.sin(q[:, 2]), xp.cos(q[:, 2]))
+            return xp.stack([q[:, 0], q[:, 1], yaw], axis=-1)
         w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
         yaw = xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return xp.stack([q[:, 0], q[:, 1], yaw], axis=-1)

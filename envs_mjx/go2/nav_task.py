@@ -20,7 +20,7 @@ from envs_mjx.go2.layouts import bounds, landmark_corners, landmark_facing, room
 
 GRID = 0.1  # metres per cell of the occupancy grid
 ROBOT_RADIUS = 0.28
-GOAL_RADIUS = {"doorway": 1.0, "landmark": 1.2}
+GOAL_RADIUS = {"doorway": 1.0, "landmark": 0.5}  # landmark: slack beyond the stop distance
 
 
 # ---- geometry -----------------------------------------------------------------------------------
@@ -149,26 +149,32 @@ def doorway_goal(layout: dict, door: dict, from_room: int) -> dict:
 
 
 def landmark_goal(lm: dict) -> dict:
+    """Being "by" a landmark: within reach of its footprint from any side. ``stand`` is where an
+    approach from the front ends (the generator checks that path)."""
     (hx, hy, _), stop = LANDMARK_CLASSES[lm["cls"]]
     c = np.array(lm["center"], float)
-    point = c + landmark_facing(lm) * (hy + stop + 0.3)
+    stand = c + landmark_facing(lm) * (hy + stop + 0.3)
     return {"kind": "landmark", "cls": lm["cls"], "color": lm["color"], "target": c.tolist(),
-            "point": point.tolist(), "radius": GOAL_RADIUS["landmark"], "room": lm["room"]}
+            "point": c.tolist(), "radius": round(max(hx, hy) + stop + GOAL_RADIUS["landmark"], 3),
+            "stand": stand.tolist(), "room": lm["room"]}
 
 
 # ---- metrics (as NaVILA-Bench computes them) ------------------------------------------------------
 
-def episode_metrics(instance: dict, geodesic: Geodesic, path_xy: np.ndarray, declared: bool) -> dict:
+def episode_metrics(instance: dict, path_xy: np.ndarray, declared: bool) -> dict:
     """Success, SPL, navigation error, oracle success and path length of one rollout.
 
     path_xy: [T, 2] positions over the episode (every executor tick), start first.
     Success needs both the harness's stop declaration and the final position within the last
-    goal's radius (geodesic distance), as in NaVILA-Bench.
+    goal's radius, as in NaVILA-Bench. ``shortest_path`` (geodesic, start to last goal) is stored
+    in the instance by the suite generator.
     """
     goal = instance["goals"][-1]
     steps = np.linalg.norm(np.diff(path_xy, axis=0), axis=1) if len(path_xy) > 1 else np.zeros(0)
     path_length = float(steps.sum())
-    errors = np.array([geodesic(p) for p in path_xy])
+    # Distances to the goal are Euclidean (as NaVILA-Bench measures them); the geodesic field gives
+    # the shortest-path length for SPL.
+    errors = np.linalg.norm(np.asarray(path_xy) - np.array(goal["point"]), axis=1)
     nav_error = float(errors[-1])
     success = bool(declared and nav_error <= goal["radius"])
     shortest = float(instance["shortest_path"])

@@ -65,9 +65,10 @@ def _leg_ok(layout, a, goal, landmark_index=None):
     lm = layout["landmarks"][landmark_index]
     facing = np.array([math.cos(lm["yaw"]), math.sin(lm["yaw"])])
     approach = (a - target) / max(np.linalg.norm(a - target), 1e-9)
+    stand = np.array(goal["stand"])
     return (np.dot(approach, facing) > math.cos(math.radians(40))
-            and np.linalg.norm(a - point) > 1.2
-            and segment_clearance(layout, a, point) > ROBOT_RADIUS)
+            and np.linalg.norm(a - point) > goal["radius"] + 0.5
+            and segment_clearance(layout, a, stand) > ROBOT_RADIUS)
 
 
 def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | None:
@@ -82,7 +83,7 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
     if start is None:
         return None
     yaw = float(rng.uniform(-math.pi, math.pi))
-    n_doors = int(rng.integers(1, 3))
+    n_doors = int(rng.integers(1, 4))
     goals, clauses = [], []
     pos, heading, visited = start, yaw, {room}
 
@@ -100,12 +101,13 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
         goal["clause"] = text
         clauses.append(f"{turn} and {text}" if turn else text)
         goals.append(goal)
-        heading = math.atan2(*(np.array(goal["point"]) - pos)[::-1])
-        pos = np.array(goal["point"])
+        end = np.array(goal.get("stand", goal["point"]))  # where the robot will be after it
+        heading = math.atan2(*(end - pos)[::-1])
+        pos = end
         return True
 
     lms_in = lambda r: [lm for lm in layout["landmarks"] if lm["room"] == r]  # noqa: E731
-    if lms_in(room) and rng.random() < 0.5:
+    if lms_in(room) and rng.random() < 0.6:
         lm = lms_in(room)[rng.integers(len(lms_in(room)))]
         if not add(landmark_goal(lm), _WALK[rng.integers(len(_WALK))]):
             return None
@@ -122,7 +124,7 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
         visited.add(room)
         last = k == n_doors - 1 or not [r for r, _ in adj[room] if r not in visited]
         cands = lms_in(room)
-        if cands and not last and rng.random() < 0.4:
+        if cands and not last and rng.random() < 0.6:
             lm = cands[rng.integers(len(cands))]
             if not add(landmark_goal(lm), _WALK[rng.integers(len(_WALK))]):
                 return None
@@ -132,10 +134,10 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
         return None
     if not add(landmark_goal(finals[rng.integers(len(finals))]), _STOP[rng.integers(len(_STOP))]):
         return None
-    if len(goals) < 3:
+    if len(goals) < 3 + (len(layout["rooms"]) > 3):
         return None
     text = ", ".join(clauses[:-1]) + ", then " + clauses[-1]
-    shortest = Geodesic(layout, goals[-1]["point"])(start)
+    shortest = Geodesic(layout, goals[-1].get("stand", goals[-1]["point"]))(start)
     if not math.isfinite(shortest):
         return None
     return {"id": iid, "layout": layout["name"], "start": [float(start[0]), float(start[1]), yaw],

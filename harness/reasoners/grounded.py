@@ -4,8 +4,9 @@ It answers the harness's queries from what the frames the harness chose would le
 the robot's position at those frames: a target counts as visible only where it is in the frame's
 segmentation, a goal as reached only when the robot is within the goal's radius (and, for a
 landmark, sees it), and a direction is known only if some supplied frame showed the target.
-It answers wrongly with probability ``error_rate``, decided by a hash of the question, so the same
-question always gets the same answer and runs are reproducible.
+Where a VLM would plausibly misjudge (the target in view and the robot within twice the goal's
+radius) it answers wrongly with probability ``error_rate``, decided by a hash of the question, so
+the same question always gets the same answer and runs are reproducible.
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def _target_of(text: str) -> tuple[str, str] | None:
 class GroundedReasoner:
     name = "grounded"
 
-    def __init__(self, error_rate: float = 0.05, seed: int = 0, min_pixels: int = 2):
+    def __init__(self, error_rate: float = 0.2, seed: int = 0, min_pixels: int = 2):
         self.error_rate = error_rate
         self.seed = seed
         self.min_pixels = min_pixels
@@ -128,8 +129,10 @@ class GroundedReasoner:
         code, target = res[0], res[1]
         visible = self._visible(latest, code)
         reached = self._reached(latest, res)
-        question = {"k": "goal", "t": goal.get("target"), "R": latest.request_id}
-        if self._flip(key, question):
+        # A VLM misjudges when the target is in view and nearly reached, not out of the blue.
+        near = np.linalg.norm(latest.pose[:2] - res[2]) < 2.0 * res[3]
+        if (visible or reached) and near and self._flip(key, {"k": "goal", "t": goal.get("target"),
+                                                            "R": latest.request_id}):
             reached = not reached
         direction = "unknown"
         if any(self._visible(f, code) for f in frames):
@@ -154,7 +157,8 @@ class GroundedReasoner:
             if res is None or not any(self._reached(f, res) for f in frames):
                 missing.append(g.get("target", "?"))
         complete = done and not missing
-        if self._flip(key, {"k": "task", "R": latest.request_id, "n": len(remaining)}):
+        near = final is not None and np.linalg.norm(latest.pose[:2] - final[2]) < 2.0 * final[3]
+        if near and self._flip(key, {"k": "task", "R": latest.request_id, "n": len(remaining)}):
             complete = not complete
         why = ("the final goal is reached" if done else "the final goal is not reached")
         if missing:
