@@ -139,6 +139,9 @@ def build_model(body: str) -> tuple[mujoco.MjModel, Slots]:
                             rgba=[*C.FLOOR_RGB, 1], group=0, contype=1, conaffinity=1)
     _add_slots(spec)
     spec.add_material(name="unused")  # mjx.ray indexes mat_rgba even for geoms without material
+    # The C engine's mid-phase uses bounding volumes computed at compile time, i.e. for parked
+    # slots; with per-layout geom poses it would cull real contacts. The broad phase suffices here.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     model = spec.compile()
     gid = lambda n: model.geom(n).id  # noqa: E731
     slots = Slots(
