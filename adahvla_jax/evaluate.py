@@ -163,6 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
+    ap.add_argument("--max-decisions", type=int, default=128, help="cap on decisions per episode")
     ap.add_argument("--camera", default="40x30", help="camera resolution WxH")
     ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
     ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
@@ -188,7 +189,8 @@ def main(argv=None) -> int:
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
                               base_url=args.base_url, model=args.model),
-        rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout),
+        rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
+                              max_decisions=args.max_decisions),
         split=args.split, limit=args.limit)
     try:
         results = evaluate(cfg, args.out, api_key=os.environ.get(args.api_key_env),
