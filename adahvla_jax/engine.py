@@ -83,7 +83,9 @@ class Reasoners:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
         if getattr(self.backend, "name", "") == "grounded":
-            reply = self.backend.answer(kind, payload, views, self.truth[b], key)
+            # keyed by instance and repeat, not by revision: parent and child asked the same
+            # question get the same answer, so their rollouts can be compared step by step
+            reply = self.backend.answer(kind, payload, views, self.truth[b], self.truth[b]["rng_key"])
         else:
             frames = [Frame(v.request_id, v.time, v.rgb, v.depth, v.segmentation) for v in views]
             reply = self.backend.answer(kind, payload, frames)
@@ -103,7 +105,8 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
     carry = segment.init(keys)
     outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
     frames: list[dict] = [{} for _ in items]
-    truth = [{"instance": it.instance, "layout": layouts[it.instance["layout"]]} for it in items]
+    truth = [{"instance": it.instance, "layout": layouts[it.instance["layout"]],
+              "rng_key": f"{it.instance['id']}/r{it.repeat}"} for it in items]
     serve = Reasoners(reasoner, frames, truth, {it.key: b for b, it in enumerate(items)})
     paths = [[np.array(it.instance["start"][:2])] for it in items]
     start = np.array([it.instance["start"] for it in items])

@@ -1,0 +1,127 @@
+"""The offline revision agent's catalogue: source revisions aimed at the harness's mechanisms.
+
+Each entry is a hypothesis template plus exact edits (old text -> new text, each applied exactly
+once) to the navigation harness file, and the mechanism tag the changed code logs when it acts, so
+the assessment can measure whether it triggered (u) and where. Entries address failure signatures
+the offline analysis agent detects; they compose (distinct anchors), so a lineage can stack them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Revision:
+    name: str
+    signature: str  # the failure signature it addresses
+    mechanism: str  # the harness mechanism it changes
+    tag: str  # the mechanism name the changed code logs when it acts
+    hypothesis: str
+    expected_effect: str
+    indicator: str
+    falsifier: str
+    edits: tuple  # ((old, new), ...)
+
+
+CATALOGUE = (
+    Revision(
+        name="completion-needs-vla-stop",
+        signature="premature_completion",
+        mechanism="completion",
+        tag="completion_deferred",
+        hypothesis="The completion policy ends the episode on a single 'complete' verdict; near the "
+                   "final landmark the reasoner sometimes says complete before the robot is there. "
+                   "The VLA's own stop means it has reached what it is looking at.",
+        expected_effect="fewer episodes declared complete short of the final goal; success up on "
+                        "those instances, no change elsewhere",
+        indicator="'completion_deferred' logged at a boundary where the parent stopped",
+        falsifier="the deferred episodes still end short of the goal, or time out instead",
+        edits=(('                    stop = bool(verdict["complete"])\n',
+                '                    stop = bool(verdict["complete"]) and stopped\n'
+                '                    if verdict["complete"] and not stopped:\n'
+                '                        mechanisms.append("completion_deferred")\n'),)),
+    Revision(
+        name="progress-confirm-twice",
+        signature="lost_after_advance",
+        mechanism="progress",
+        tag="progress_unconfirmed",
+        hypothesis="The progress policy advances on one 'reached' verdict; a wrong verdict moves the "
+                   "plan to a goal whose target cannot be seen yet, and the VLA searches in vain.",
+        expected_effect="fewer premature advances; fewer timeouts after an advance",
+        indicator="'progress_unconfirmed' logged where the parent advanced",
+        falsifier="timeouts after an advance persist at the same rate",
+        edits=(('    confirm_boundaries: int = 1  # consecutive "reached" answers before a goal advances\n',
+                '    confirm_boundaries: int = 2  # consecutive "reached" answers before a goal advances\n'),
+               ('    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n',
+                '    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n'
+                '    if status["reached"] and s.confirmations < p.confirm_boundaries:\n'
+                '        mechanisms.append("progress_unconfirmed")\n'))),
+    Revision(
+        name="rollback-when-target-never-seen",
+        signature="lost_after_advance",
+        mechanism="recover",
+        tag="rollback",
+        hypothesis="After an advance whose new target is never seen, recovery keeps searching for it "
+                   "forever; the earlier goal was probably not really done, so roll back to it.",
+        expected_effect="episodes stuck after an advance resume the previous goal and finish",
+        indicator="'rollback' logged after a long unseen stretch",
+        falsifier="rolled-back episodes still time out",
+        edits=(('    max_recover_boundaries: int = 6  # give up a corrective query after this many boundaries\n',
+                '    max_recover_boundaries: int = 6  # give up a corrective query after this many boundaries\n'
+                '    rollback_boundaries: int = 10  # unseen new target for this long: roll back\n'),
+               ('        target = s.goals[s.index]["target"]\n',
+                '        target = s.goals[s.index]["target"]\n'
+                '        if (s.index > 0 and s.last_seen < 0 and s.checkpoints\n'
+                '                and R - s.checkpoints[-1] >= p.rollback_boundaries):\n'
+                '            s.checkpoints.pop()\n'
+                '            s.index -= 1\n'
+                '            s.confirmations, s.mode, s.recover_since = 0, "execute", -1\n'
+                '            s.query = s.goals[s.index]["instruction"]\n'
+                '            target = s.goals[s.index]["target"]\n'
+                '            refresh, progress = True, "rollback"\n'
+                '            mechanisms.append("rollback")\n'
+                '            deviation = False\n'))),
+    Revision(
+        name="narrow-vla-context",
+        signature="recover_thrash",
+        mechanism="context",
+        tag="context_narrow",
+        hypothesis="Within a goal the VLA attends to 4 buffered frames and acts on stale views of its "
+                   "target after it turns, so recovery and execution alternate.",
+        expected_effect="fewer recover/recover_end cycles per episode",
+        indicator="'context_narrow' logged at every boundary (the VLA attends to 2 frames)",
+        falsifier="the number of recovery cycles does not drop",
+        edits=(('    vla_frames: int = 4  # frames of the VLA\'s buffer it attends to\n',
+                '    vla_frames: int = 2  # frames of the VLA\'s buffer it attends to\n'),
+               ('    refresh, stop, progress, mechanisms = False, False, "hold", []\n',
+                '    refresh, stop, progress, mechanisms = False, False, "hold", ["context_narrow"]\n'))),
+    Revision(
+        name="more-checkpoint-frames",
+        signature="generic",
+        mechanism="context",
+        tag="context_checkpoints",
+        hypothesis="The reasoner sees at most 4 checkpoint frames; with long plans the evidence that "
+                   "earlier goals were done falls out of its context.",
+        expected_effect="completion and goal checks on long plans see all goal checkpoints",
+        indicator="'context_checkpoints' logged when more than 4 checkpoints are passed",
+        falsifier="no change on plans with more than 4 goals",
+        edits=(('    checkpoints: int = 4  # goal-confirmation frames kept for the reasoner\n',
+                '    checkpoints: int = 8  # goal-confirmation frames kept for the reasoner\n'),
+               ('    stopped = bool(obs.executor_feedback.get("stopped"))\n',
+                '    stopped = bool(obs.executor_feedback.get("stopped"))\n'
+                '    if len(s.checkpoints) > 4:\n'
+                '        mechanisms.append("context_checkpoints")\n'))),
+)
+
+BY_NAME = {r.name: r for r in CATALOGUE}
+
+
+def apply_edits(source: str, edits) -> str:
+    """c' = c + delta: every edit's old text must occur exactly once; raises ValueError otherwise."""
+    for k, (old, new) in enumerate(edits):
+        n = source.count(old)
+        if n != 1:
+            raise ValueError(f"edit {k} does not apply exactly once (found {n} times): {old[:60]!r}")
+        source = source.replace(old, new)
+    return source
