@@ -78,6 +78,26 @@ def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None):
 
 
 def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show_progress: bool = True) -> dict:
+    """Evaluate cfg.harness.harness on cfg.split; writes results.json, evidence/ and a plot to out."""
+    from adahvla_jax import registry
+    path = registry.resolve_harness(cfg.harness.harness)
+    results = evaluate_candidates(cfg, {cfg.harness.harness: path}, {cfg.harness.harness: out},
+                                  api_key=api_key, show_progress=show_progress)[cfg.harness.harness]
+    if out:
+        try:
+            from adahvla_jax.plots import plot_trajectories
+            suite = registry.load_suite(cfg.env.suite)
+            ids = [o["instance_id"] for o in results["per_instance"] if o["repeat"] == 0]
+            plot_trajectories(out, suite, ids[:6])
+        except Exception as e:  # noqa: BLE001 - a plot must never lose the results
+            print(f"warning: trajectories plot failed: {e}", file=sys.stderr)
+    return results
+
+
+def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: str | None = None,
+                        show_progress: bool = True, reasoner=None) -> dict:
+    """Score several harness revisions ({name: path}) on cfg.split in ONE batch; each gets its
+    own results (and, where outs[name] is set, results.json + evidence/ there)."""
     from tqdm import tqdm
 
     from adahvla_jax import registry
@@ -91,38 +111,43 @@ def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show
         raise ValueError(f"unknown split {cfg.split!r}; known: {', '.join(suite['splits'])}")
     by_id = {i["id"]: i for i in suite["instances"]}
     ids = suite["splits"][cfg.split][: cfg.limit or None]
-    path = registry.resolve_harness(cfg.harness.harness)
-    digest = revision_digest(path.read_text())
     options = harness_options(cfg.harness.ablate)
-    items = [Item(f"{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options)
-             for r in range(cfg.rollout.repeats) for iid in ids]
+    items, revisions, names, digests = [], {}, [], {}
+    for name, path in candidates.items():
+        digest = revision_digest(Path(path).read_text())
+        revisions[digest], digests[name] = str(path), digest
+        for r in range(cfg.rollout.repeats):
+            for iid in ids:
+                items.append(Item(f"{name}/{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options))
+                names.append(name)
     executor = registry.make_executor(cfg.executor.name, **_executor_kwargs(cfg))
-    reasoner = make_reasoner(cfg.harness, cfg.rollout.seed, api_key)
-    evidence = EvidenceLog(out, items) if out else None
+    reasoner = reasoner or make_reasoner(cfg.harness, cfg.rollout.seed, api_key)
+    dirs = [outs.get(n) for n in names]
+    evidence = EvidenceLog(dirs, items) if all(dirs) else None
+    label = next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates"
     bar = tqdm(total=min(cfg.rollout.max_decisions, suite["max_decisions"]), unit="boundary", mininterval=2.0,
-               desc=f"{cfg.harness.harness} x {len(items)}", disable=not show_progress, file=sys.stderr)
+               desc=f"{label} x {len(items)}", disable=not show_progress, file=sys.stderr)
 
     def progress(R, n_active):
         bar.update(1)
         bar.set_postfix(active=n_active)
     t0 = time.perf_counter()
-    outcomes = run_batch(items, suite, cfg.env, executor, {digest: str(path)}, reasoner, cfg.rollout,
-                         evidence, progress)
+    outcomes = run_batch(items, suite, cfg.env, executor, revisions, reasoner, cfg.rollout, evidence, progress)
     bar.close()
     wall = time.perf_counter() - t0
-    results = summarize(outcomes, cfg.rollout.repeats)
-    results.update({"suite": suite["version"], "split": cfg.split, "harness": cfg.harness.harness,
-                    "harness_digest": digest, "wall_seconds": round(wall, 2),
-                    "config": _jsonable(asdict(cfg))})
-    if out:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "results.json").write_text(json.dumps(results, indent=1))
-        try:
-            from adahvla_jax.plots import plot_trajectories
-            plot_trajectories(out, suite, ids[:6])
-        except Exception as e:  # noqa: BLE001 - a plot must never lose the results
-            print(f"warning: trajectories plot failed: {e}", file=sys.stderr)
-    return results
+    out = {}
+    for name in candidates:
+        mine = [o for o, n in zip(outcomes, names) if n == name]
+        results = summarize(mine, cfg.rollout.repeats)
+        results.update({"suite": suite["version"], "split": cfg.split, "harness": name,
+                        "harness_path": str(candidates[name]),
+                        "harness_digest": digests[name], "wall_seconds": round(wall, 2),
+                        "batch": len(items), "config": _jsonable(asdict(cfg))})
+        if outs.get(name):
+            Path(outs[name]).mkdir(parents=True, exist_ok=True)
+            (Path(outs[name]) / "results.json").write_text(json.dumps(results, indent=1))
+        out[name] = results
+    return out
 
 
 def _executor_kwargs(cfg: EvalConfig) -> dict:

@@ -26,9 +26,14 @@ def safe_name(key: str) -> str:
 
 
 class EvidenceLog:
-    def __init__(self, out: Path | str, items):
-        self.dir = Path(out) / "evidence"
-        self.dir.mkdir(parents=True, exist_ok=True)
+    """Evidence of a batch; ``out`` is one folder, or one folder per item (a batch holding several
+    candidates writes each candidate's rollouts under its own folder)."""
+
+    def __init__(self, out, items):
+        outs = list(out) if isinstance(out, (list, tuple)) else [out] * len(items)
+        self.dirs = [Path(o) / "evidence" for o in outs]
+        for d in set(self.dirs):
+            d.mkdir(parents=True, exist_ok=True)
         self.items = items
         self.records = [dict() for _ in items]  # R_i -> record
 
@@ -47,7 +52,7 @@ class EvidenceLog:
                "repeat": it.repeat, "outcome": outcome,
                "path": np.round(np.asarray(path, float), 4).tolist(),
                "records": [self.records[b][r] for r in sorted(self.records[b])]}
-        (self.dir / f"{safe_name(it.key)}.msgpack").write_bytes(msgpack.packb(doc, use_bin_type=True))
+        (self.dirs[b] / f"{safe_name(it.key)}.msgpack").write_bytes(msgpack.packb(doc, use_bin_type=True))
         self.records[b] = {}
 
 

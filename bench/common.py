@@ -21,9 +21,15 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def prepare_jax() -> None:
-    """Before JAX starts: MJX on a CPU needs this flag for deep kinematic chains (DESIGN.md)."""
+    """Before JAX starts: MJX on a CPU needs this flag for deep kinematic chains (DESIGN.md). The
+    XLA of jaxlib 0.11 (the GPU machines) aborts on it as an unknown flag, so only on older ones."""
+    from importlib import metadata
+    try:
+        old = tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2]) < (0, 11)
+    except (metadata.PackageNotFoundError, ValueError):
+        old = False
     flags = os.environ.get("XLA_FLAGS", "")
-    if "--xla_cpu_use_fusion_emitters" not in flags:
+    if old and "--xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
 
 
@@ -161,9 +167,10 @@ def make_setup(backend: str, body: str, batch: int, suite_name: str = "navila-lh
 
 
 def constant_ctrl(setup: Setup) -> np.ndarray:
-    """The ceiling's constant controls [B, nu]: the locomotion's output for "forward" at the start."""
+    """The ceiling's constant controls [B, nu]: the locomotion's output for "stop" (the go2 stance,
+    zero velocity for base), so the robot stays put: an upper bound on the rollout's physics."""
     from executors import base as X
-    cmd = np.broadcast_to(X.COMMANDS[X.FWD50], (setup.batch, 2))
+    cmd = np.broadcast_to(X.COMMANDS[X.STOP], (setup.batch, 2))
     q0 = np.asarray(setup.env.qpos0, np.float32)
     return np.asarray(setup.loco.ctrl(cmd, q0, np.zeros((setup.batch, setup.env.model.nv), np.float32)),
                       np.float64)

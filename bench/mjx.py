@@ -79,9 +79,11 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
     _block(carry)
     init_s = now() - t
     data0 = _copy(carry[0])
-    t = now()
-    carry, _ = seg.run(carry, setup.query, setup.ctx_first, setup.active)
-    first_s = now() - t
+    warm = []  # the first call compiles; so does the second, see "note"
+    for ctx in (setup.ctx_first, setup.ctx):
+        t = now()
+        carry, _ = seg.run(carry, setup.query, ctx, setup.active)
+        warm.append(now() - t)
     full = []
     for _ in range(reps):
         t = now()
@@ -90,8 +92,12 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
         full.append((now() - t) / nseg)
     seg_s = median(full)
     out["rollout"] = {"segment_s": seg_s, "steps_per_s": steps / seg_s, "reps_segment_s": full,
-                      "segments_per_rep": nseg, "init_s": init_s, "first_segment_s": first_s,
-                      "compile_s_derived": first_s - seg_s, "method": "MjxSegment.run (jit + device_get)"}
+                      "segments_per_rep": nseg, "init_s": init_s, "first_segment_s": warm[0],
+                      "second_segment_s": warm[1], "compile_s_derived": sum(warm) - 2 * seg_s,
+                      "method": "MjxSegment.run (jit + device_get)",
+                      "note": "init_s is NavBatch.init (eager vmap of mjx.forward). The second call "
+                              "compiles the segment again: MjxSegment.init returns uncommitted arrays, "
+                              "the segment's outputs are committed, and jit keys on that."}
 
     # -- device program vs host transfer of one segment, through the same compiled program
     data, es, frame = carry

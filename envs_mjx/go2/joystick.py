@@ -39,6 +39,9 @@ NAVILA_COMMANDS = np.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, math.pi
 # Layout of the policy observation ("state"), in order; sizes per block.
 OBS_BLOCKS = (("command", 3), ("linvel", 3), ("gyro", 3), ("gravity", 3), ("joint_pos", 12),
               ("joint_vel", 12))
+# The critic's extra inputs: last action 12, foot heights 4, foot contacts 4, actuator forces 12,
+# trunk height 1, foot air times 4.
+PRIVILEGED_EXTRA = 37
 
 
 @dataclass(frozen=True)
@@ -90,7 +93,7 @@ class JoystickConfig:
     # Fall: trunk below this height or tilted more than acos(min_up) from upright.
     fall_height: float = 0.15
     min_up: float = 0.5
-    base_height_target: float = 0.30
+    base_height_target: float = 0.27
     tracking_sigma: float = 0.25
     max_foot_height: float = 0.08
     reward_scales: RewardScales = field(default_factory=RewardScales)
@@ -217,7 +220,8 @@ class Go2Joystick(Env):
     # brax Env interface
     @property
     def observation_size(self):
-        return {"state": (obs_size(self.config),), "privileged_state": (obs_size(self.config) + 33,)}
+        n = obs_size(self.config)
+        return {"state": (n,), "privileged_state": (n + PRIVILEGED_EXTRA,)}
 
     @property
     def action_size(self) -> int:

@@ -1,0 +1,90 @@
+"""The revision graph: every candidate with its code version, hypothesis, rollouts, assessment and
+effects, linked to its parent. Persisted atomically (write + rename) after every step.
+
+Priority (for extension and for the final choice): adaptation successes, then targeted effect,
+then overall effect, then the earlier index.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+VERSION = "revision-graph/1"
+
+
+def atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RevisionGraph:
+    def __init__(self, path: Path, data: dict):
+        self.path, self.data = path, data
+
+    @classmethod
+    def create(cls, path: Path, config: dict) -> "RevisionGraph":
+        g = cls(path, {"version": VERSION, "config": config, "nodes": [], "hypotheses": {},
+                       "done": False, "selected": None, "round": 0})
+        g.save()
+        return g
+
+    @classmethod
+    def load(cls, path: Path) -> "RevisionGraph":
+        data = json.loads(Path(path).read_text())
+        if data.get("version") != VERSION:
+            raise ValueError(f"{path} is not a {VERSION} file")
+        return cls(Path(path), data)
+
+    def save(self) -> None:
+        atomic_write(self.path, json.dumps(self.data, indent=1))
+
+    @property
+    def nodes(self) -> list[dict]:
+        return self.data["nodes"]
+
+    def add(self, **node) -> dict:
+        node = {"index": len(self.nodes), "status": "proposed", "active": False, "adapt": None,
+                "assessment": None, **node}
+        self.nodes.append(node)
+        return node
+
+    def lineage(self, node: dict) -> list[dict]:
+        out = []
+        while node is not None:
+            out.append(node)
+            node = self.nodes[node["parent"]] if node.get("parent") is not None else None
+        return out
+
+    def tried(self, node: dict) -> set[str]:
+        """Revisions already in this node's lineage or already attempted as its children."""
+        names = {n["revision"] for n in self.lineage(node) if n.get("revision")}
+        names |= {n["revision"] for n in self.nodes if n.get("parent") == node["index"] and n.get("revision")}
+        return names
+
+    def evaluated(self) -> list[dict]:
+        return [n for n in self.nodes if n["status"] == "evaluated"]
+
+    @staticmethod
+    def priority(node: dict) -> tuple:
+        a = node.get("assessment") or {}
+        return (node["adapt"]["successes"] if node.get("adapt") else -1,
+                a.get("targeted_effect", 0), a.get("overall_effect", 0), -node["index"])
+
+    def active(self) -> list[dict]:
+        return [n for n in self.nodes if n["active"]]
+
+    def best(self, by: str = "priority") -> dict:
+        pool = self.evaluated()
+        if by == "sr":
+            return max(pool, key=lambda n: (n["adapt"]["success_rate"], -n["index"]))
+        return max(pool, key=self.priority)
+
+    def support(self, name: str, verdict: str) -> None:
+        h = self.data["hypotheses"].setdefault(name, {"supported": 0, "falsified": 0, "untested": 0})
+        h[verdict] += 1

@@ -1,0 +1,190 @@
+"""The multi-agent adaptation loop (paper III-C/D), one restart.
+
+Each round: the up-to-W active leaves each get an analysis (evidence -> hypotheses) and a revision
+(c' = c + delta, recorded with its hypothesis and predicted effect before any rollout); each child
+passes source/interface review and a sandboxed smoke rollout or is recorded ineligible; all eligible
+children are scored on the adaptation split in ONE batch; each child is assessed against its parent
+on the same instances and seeds through the attribution gate. The graph is saved after every step,
+so ``--resume`` repeats at most the step that was interrupted.
+
+Agents see only adaptation-split artefacts (``AgentView``); held-out test results are produced
+after selection, under ``test/``, and never enter the graph or the agents' inputs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from adapt.assess import compare, verdict
+from adapt.graph import RevisionGraph
+from adapt.memory import AdaptationMemory
+from adapt.review import review
+
+
+@dataclass(frozen=True)
+class AdaptConfig:
+    budget: int = 16  # candidates 0..15, candidate 0 the initial harness
+    width: int = 2  # W: active leaves
+    depth: int = 4  # D: lineage depth within the task focus
+    repeats: int = 3  # adaptation repeats per instance
+    graph: bool = True  # --no-graph: flat history (always extend the latest candidate)
+    select: str = "priority"  # priority | sr
+    shared_context: bool = False
+    single_agent: bool = False
+    merge_evidence_hypotheses: bool = False
+
+
+def _digest(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class Restart:
+    def __init__(self, rdir: Path, acfg: AdaptConfig, eval_cfg, initial: Path, agents, memory: AdaptationMemory,
+                 log=print):
+        self.rdir, self.acfg, self.eval_cfg, self.agents, self.memory, self.log = rdir, acfg, eval_cfg, agents, memory, log
+        (rdir / "candidates").mkdir(parents=True, exist_ok=True)
+        gpath = rdir / "graph.json"
+        if gpath.exists():
+            self.graph = RevisionGraph.load(gpath)
+        else:
+            self.graph = RevisionGraph.create(gpath, {"adapt": acfg.__dict__})
+            src = initial.read_text()
+            self._add_candidate(src, parent=None, revision=None, hypothesis=None, edits=[])
+
+    # ---- candidates -------------------------------------------------------------------------
+    def source_path(self, node) -> Path:
+        return self.rdir / node["source"]
+
+    def adapt_dir(self, node) -> Path:
+        return self.rdir / "adapt" / f"c{node['index']:02d}"
+
+    def _add_candidate(self, source, parent, revision, hypothesis, edits, predicted=""):
+        idx = len(self.graph.nodes)
+        rel = f"candidates/c{idx:02d}.py"
+        (self.rdir / rel).write_text(source)
+        depth = 0 if parent is None else self.graph.nodes[parent]["depth"] + 1
+        node = self.graph.add(parent=parent, source=rel, digest=_digest(source), revision=revision,
+                              hypothesis=hypothesis, predicted_effect=predicted, edits=edits, depth=depth)
+        ok, reason = (True, "initial harness") if parent is None else review(self.source_path(node), self.eval_cfg)
+        node["review"] = {"eligible": ok, "reason": reason}
+        if not ok:
+            node["status"] = "ineligible"
+        self.graph.save()
+        return node
+
+    # ---- the loop ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        g = self.graph
+        while True:
+            self._evaluate_pending()
+            self._assess_pending()
+            if g.data["done"] or len(g.nodes) >= self.acfg.budget:
+                break
+            if not self._propose_round():
+                break
+        if not g.data["done"]:
+            g.data["selected"] = g.best(self.acfg.select)["index"]
+            g.data["done"] = True
+            g.save()
+        return g.nodes[g.data["selected"]]
+
+    def _evaluate_pending(self):
+        from adahvla_jax.evaluate import evaluate_candidates
+        pending = [n for n in self.graph.nodes if n["status"] == "proposed"]
+        if not pending:
+            return
+        cfg = replace(self.eval_cfg, split="adapt", rollout=replace(self.eval_cfg.rollout, repeats=self.acfg.repeats))
+        for n in pending:  # a step interrupted mid-batch is redone from scratch
+            shutil.rmtree(self.adapt_dir(n), ignore_errors=True)
+        names = {f"c{n['index']:02d}": self.source_path(n) for n in pending}
+        outs = {f"c{n['index']:02d}": self.adapt_dir(n) for n in pending}
+        self.log(f"  scoring {', '.join(names)} on the adaptation split in one batch")
+        res = evaluate_candidates(cfg, names, outs, show_progress=False, reasoner=self.agents.reasoner)
+        for n in pending:
+            r = res[f"c{n['index']:02d}"]
+            n["adapt"] = {"success_rate": r["success_rate"], "success_rate_sd": r["success_rate_sd"],
+                          "successes": int(sum(bool(o["metrics"].get("success")) for o in r["per_instance"])),
+                          "n": len(r["per_instance"]), "n_failed": r["n_failed"]}
+            n["status"] = "evaluated"
+            if n["parent"] is None:
+                n["active"] = True
+        self.graph.save()
+
+    def _assess_pending(self):
+        g = self.graph
+        for n in g.nodes:
+            if n["status"] != "evaluated" or n["parent"] is None or n["assessment"] is not None:
+                continue
+            parent = g.nodes[n["parent"]]
+            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"]["tag"])
+            v = self.agents.judge(cmp, n)
+            cmp.pop("rows")
+            n["assessment"] = {**cmp, "verdict": v}
+            g.support(n["revision"], v)
+            # extend on a targeted improvement or a newly exposed failure, never past a regression
+            n["active"] = (v == "supported" or cmp["newly_exposed_failure"]) and not cmp["regressions"]
+            self.memory.add({"task": self.eval_cfg.env.suite, "signature": n["hypothesis"]["signature"],
+                             "revision": n["revision"], "hypothesis": n["hypothesis"]["hypothesis"],
+                             "change": n["edits"], "verdict": v, "targeted_effect": cmp["targeted_effect"],
+                             "overall_effect": cmp["overall_effect"],
+                             "conditions": {"body": self.eval_cfg.env.body, "executor": self.eval_cfg.executor.name},
+                             "evidence": str(self.adapt_dir(n) / "evidence")
+                             if not self.acfg.merge_evidence_hypotheses else ""})
+            self.log(f"  c{n['index']:02d} ({n['revision']}): SR {n['adapt']['success_rate']:.2f}, "
+                     f"triggered {cmp['n_triggered']}/{cmp['n']}, gated {cmp['n_gated']}, "
+                     f"targeted {cmp['targeted_effect']:+d}, overall {cmp['overall_effect']:+d} -> {v}")
+        self._limit_width()
+        g.save()
+
+    def _limit_width(self):
+        active = sorted(self.graph.active(), key=RevisionGraph.priority, reverse=True)
+        for n in active[self.acfg.width:]:
+            n["active"] = False  # inactive lines stay resumable
+
+    def _parents(self) -> list[dict]:
+        g = self.graph
+        if not self.acfg.graph:  # flat history: always extend the latest evaluated candidate
+            latest = [n for n in g.evaluated()][-1:]
+            return [n for n in latest if not n.get("exhausted")] or \
+                   [n for n in sorted(g.evaluated(), key=g.priority, reverse=True) if not n.get("exhausted")][:1]
+        parents = [n for n in sorted(g.active(), key=g.priority, reverse=True)
+                   if n["depth"] < self.acfg.depth and not n.get("exhausted")]
+        if not parents:  # resume the best inactive line that still has ideas
+            parents = [n for n in sorted(g.evaluated(), key=g.priority, reverse=True)
+                       if not n.get("exhausted") and n["depth"] < self.acfg.depth][:1]
+        return parents[: self.acfg.width]
+
+    def _propose_round(self) -> bool:
+        g = self.graph
+        g.data["round"] += 1
+        proposed = False
+        for parent in self._parents():
+            if len(g.nodes) >= self.acfg.budget:
+                break
+            analysis = self.agents.analyse(self.adapt_dir(parent) / "evidence", g.tried(parent), self.memory)
+            proposal = self.agents.revise(self.source_path(parent).read_text(), analysis, parent)
+            if proposal is None:
+                parent["exhausted"], parent["active"] = True, False
+                self.log(f"  c{parent['index']:02d}: the revision agent abstains (nothing untested)")
+                continue
+            try:
+                from adapt.catalogue import apply_edits
+                child_src = apply_edits(self.source_path(parent).read_text(), proposal["edits"])
+            except ValueError as e:
+                node = self._add_candidate(self.source_path(parent).read_text(), parent["index"],
+                                           proposal["revision"], proposal["hypothesis"], proposal["edits"],
+                                           proposal.get("predicted_effect", ""))
+                node["status"], node["review"] = "ineligible", {"eligible": False, "reason": str(e)}
+                g.save()
+                proposed = True
+                continue
+            node = self._add_candidate(child_src, parent["index"], proposal["revision"], proposal["hypothesis"],
+                                       proposal["edits"], proposal.get("predicted_effect", ""))
+            self.log(f"  c{node['index']:02d} <- c{parent['index']:02d} + {proposal['revision']} "
+                     f"({node['review']['reason']})")
+            proposed = True
+        g.save()
+        return proposed

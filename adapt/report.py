@@ -1,0 +1,122 @@
+"""The run report (report.html + PNGs): test SR per candidate index over restarts (the paper's
+Fig. 3), each restart's revision graph, top-down paths of Single VLA / Initial / Adapted on the
+same instances, and an ablation table over sibling run folders."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def _restarts(out: Path):
+    return sorted(p for p in out.glob("restart_*") if (p / "graph.json").exists())
+
+
+def fig3(out: Path) -> Path:
+    per = {}
+    for r in _restarts(out):
+        for d in sorted((r / "test").glob("all_c*")):
+            res = json.loads((d / "results.json").read_text())
+            per.setdefault(int(d.name[5:]), []).append(res["success_rate"])
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    if per:
+        idx = sorted(per)
+        m = np.array([np.mean(per[i]) for i in idx]) * 100
+        s = np.array([np.std(per[i], ddof=1) if len(per[i]) > 1 else 0 for i in idx]) * 100
+        ax.errorbar(idx, m, yerr=s, marker="o", capsize=3)
+        ax.set_xticks(idx)
+    ax.set_xlabel("candidate index")
+    ax.set_ylabel("test SR (%)")
+    ax.set_title("held-out success per candidate (mean ± SD over restarts)", fontsize=9)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = out / "fig3_test_sr.png"
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+    return path
+
+
+def draw_graph(rdir: Path) -> Path:
+    g = json.loads((rdir / "graph.json").read_text())
+    nodes = g["nodes"]
+    fig, ax = plt.subplots(figsize=(7, 0.6 + 0.45 * len(nodes)))
+    for n in nodes:
+        y = -n["index"]
+        x = n.get("depth", 0)
+        color = {"evaluated": "tab:blue", "ineligible": "tab:gray"}.get(n["status"], "tab:orange")
+        if n["index"] == g.get("selected"):
+            color = "tab:green"
+        ax.plot(x, y, "o", color=color, ms=9)
+        sr = f"{n['adapt']['success_rate'] * 100:.0f}%" if n.get("adapt") else n["status"]
+        a = n.get("assessment") or {}
+        label = f"c{n['index']:02d} {n.get('revision') or 'initial'}  adapt SR {sr}"
+        if a:
+            label += f"  [{a['verdict']}, gated {a['n_gated']}/{a['n']}]"
+        ax.text(x + 0.15, y, label, va="center", fontsize=7)
+        if n.get("parent") is not None:
+            p = nodes[n["parent"]]
+            ax.plot([p.get("depth", 0), x], [-p["index"], y], color="0.6", lw=1)
+    ax.set_xlim(-0.5, max(n.get("depth", 0) for n in nodes) + 4)
+    ax.axis("off")
+    ax.set_title(f"{rdir.name}: revision graph (green: selected)", fontsize=9)
+    fig.tight_layout()
+    path = rdir / "graph.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _ablation_rows(out: Path):
+    rows = []
+    for d in sorted(out.parent.iterdir()):
+        sel, cfg = d / "selected.json", d / "config.json"
+        if sel.exists() and cfg.exists():
+            a = json.loads(cfg.read_text())["adapt"]
+            flags = [k for k, v in (("no-graph", not a["graph"]), ("select sr", a["select"] == "sr"),
+                                    ("shared-context", a["shared_context"]), ("single-agent", a["single_agent"]),
+                                    ("merge-evidence-hypotheses", a["merge_evidence_hypotheses"])) if v]
+            s = json.loads(sel.read_text())
+            rows.append((d.name, ", ".join(flags) or "full method", s["success_rate"], s["success_rate_sd"],
+                         len(s["restarts"])))
+    return rows
+
+
+def write_report(out: Path) -> Path:
+    out = Path(out)
+    f3 = fig3(out)
+    graphs = [draw_graph(r) for r in _restarts(out)]
+    sel = json.loads((out / "selected.json").read_text())
+    traj = out / "trajectories.png"
+    parts = [f"<h1>AdaHVLA adaptation: {html.escape(str(sel.get('suite')))}</h1>",
+             f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} ± "
+             f"{sel['success_rate_sd'] * 100:.1f}%</b> over {len(sel['restarts'])} restart(s).</p>",
+             "<table border=1 cellpadding=4><tr><th>restart</th><th>selected</th><th>revisions</th>"
+             "<th>adapt SR</th><th>test SR</th><th>wall s</th></tr>"]
+    for r in sel["restarts"]:
+        parts.append(f"<tr><td>{r['restart']}</td><td>c{r['candidate']:02d}</td>"
+                     f"<td>{html.escape(' + '.join(r['revision_chain']) or 'initial')}</td>"
+                     f"<td>{r['adapt_success_rate'] * 100:.1f}</td><td>{r['success_rate'] * 100:.1f}</td>"
+                     f"<td>{r['wall_seconds']}</td></tr>")
+    parts.append("</table>")
+    rows = _ablation_rows(out)
+    if rows:
+        parts.append("<h2>Runs side by side (ablations)</h2><table border=1 cellpadding=4>"
+                     "<tr><th>run</th><th>flags</th><th>test SR (%)</th><th>restarts</th></tr>")
+        parts += [f"<tr><td>{html.escape(n)}</td><td>{html.escape(f)}</td><td>{m * 100:.1f} ± {s * 100:.1f}</td>"
+                  f"<td>{k}</td></tr>" for n, f, m, s, k in rows]
+        parts.append("</table>")
+    parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
+    if traj.exists():
+        parts.append(f"<h2>Single VLA, Initial and Adapted on the same instances</h2><img src='{traj.name}' width=900>")
+    for gpath in graphs:
+        parts.append(f"<h2>{gpath.parent.name}</h2><img src='{gpath.relative_to(out)}'>")
+    path = out / "report.html"
+    path.write_text("<html><body style='font-family:sans-serif'>" + "\n".join(parts) + "</body></html>")
+    return path

@@ -1,0 +1,1 @@
+"""Learned Go2 locomotion: joystick PPO policy (train / evaluate / inference)."""

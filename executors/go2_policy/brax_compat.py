@@ -1,0 +1,49 @@
+"""The one place that patches JAX for brax.
+
+brax 0.14.2's PPO (``brax.training.agents.ppo.train``, ``brax.training.pmap``) calls
+``jax.device_put_replicated`` / ``jax.device_put_sharded``, which JAX removed from its public
+namespace in 0.10. ``device_put_sharded`` is re-exported from ``jax._src.api``, where it still
+lives. ``device_put_replicated`` is re-implemented rather than re-exported: the ``jax._src.api``
+version places the copies on a mesh axis named ``_device_put_replicated``, while brax's ``pmap``
+(now a jit over a mesh whose axis is the pmap axis name, ``"i"``) returns them on axis ``"i"``, so
+the second training epoch saw a different input sharding and recompiled the whole PPO epoch (41 s
+on the CPU here; minutes of MJX compile on a GPU). Placing the copies on axis ``"i"`` from the
+start avoids it.
+
+Import this module before any ``brax.training`` module; ``install()`` is idempotent and leaves a
+JAX that still has the functions alone. Remove once brax stops using them.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+
+BRAX_PMAP_AXIS = "i"  # brax.training.agents.ppo.train._PMAP_AXIS_NAME
+PATCHED: list[str] = []
+
+
+def device_put_replicated(x, devices):
+    """Stack one copy of every leaf of x per device, sharded over brax's pmap axis."""
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    sharding = NamedSharding(Mesh(np.asarray(devices), (BRAX_PMAP_AXIS,)), PartitionSpec(BRAX_PMAP_AXIS))
+
+    def put(leaf):
+        leaf = jax.numpy.asarray(leaf)
+        return jax.device_put(jax.numpy.broadcast_to(leaf, (len(devices),) + leaf.shape), sharding)
+    return jax.tree_util.tree_map(put, x)
+
+
+def install() -> list[str]:
+    """Add the removed functions to ``jax``; returns the names it had to add."""
+    from jax._src import api
+    if not hasattr(jax, "device_put_replicated"):
+        jax.device_put_replicated = device_put_replicated
+        PATCHED.append("device_put_replicated")
+    if not hasattr(jax, "device_put_sharded") and hasattr(api, "device_put_sharded"):
+        jax.device_put_sharded = api.device_put_sharded
+        PATCHED.append("device_put_sharded")
+    return list(PATCHED)
+
+
+install()
