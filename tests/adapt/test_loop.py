@@ -1,0 +1,191 @@
+"""The adaptation loop on a small budget: graph, attribution, test isolation, resume, llm path."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import replace
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import pytest
+
+from adahvla_jax import registry
+from adahvla_jax.engine import RolloutConfig
+from adahvla_jax.evaluate import EvalConfig, ExecutorConfig, HarnessConfig, make_reasoner
+from adapt.agents import OfflineAgents
+from adapt.catalogue import BY_NAME
+from adapt.loop import AdaptConfig, Restart
+from adapt.memory import AdaptationMemory
+from envs_mjx.go2 import suite as nav_suite
+from envs_mjx.go2.nav_env import EnvConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _cfgs(budget=3):
+    acfg = AdaptConfig(budget=budget, repeats=1)
+    ecfg = EvalConfig(env=EnvConfig(width=16, height=12), executor=ExecutorConfig(),
+                      harness=HarnessConfig(), rollout=RolloutConfig(max_decisions=60))
+    return acfg, ecfg
+
+
+class Spy(OfflineAgents):
+    def __init__(self, *a):
+        super().__init__(*a)
+        self.seen = []
+
+    def analyse(self, evidence_dir, tried, memory):
+        out = super().analyse(evidence_dir, tried, memory)
+        self.seen.append(("analyse", str(evidence_dir), json.dumps(out)))
+        return out
+
+    def revise(self, source, analysis, parent):
+        self.seen.append(("revise", source, json.dumps(analysis)))
+        return super().revise(source, analysis, parent)
+
+    def judge(self, cmp, node):
+        self.seen.append(("judge", json.dumps(cmp), ""))
+        return super().judge(cmp, node)
+
+
+def test_offline_loop_builds_a_graph_and_never_shows_test_results(tmp_path):
+    acfg, ecfg = _cfgs()
+    agents = Spy(acfg, make_reasoner(ecfg.harness, 0, None))
+    r = Restart(tmp_path / "r0", acfg, ecfg, registry.HARNESSES["initial"], agents, AdaptationMemory(tmp_path / "mem"))
+    best = r.run()
+    g = json.loads((tmp_path / "r0" / "graph.json").read_text())
+    assert len(g["nodes"]) == 3 and g["done"] and g["selected"] == best["index"]
+    child = g["nodes"][1]
+    assert child["parent"] == 0 and child["revision"] in BY_NAME and child["review"]["eligible"]
+    assert child["hypothesis"]["indicator"] and child["hypothesis"]["falsifier"] and child["predicted_effect"]
+    a = child["assessment"]
+    assert a["verdict"] in ("supported", "falsified", "untested") and a["n"] == 10
+    assert a["n_gated"] <= a["n_triggered"] <= a["n"]
+    assert (tmp_path / "mem" / "memory.jsonl").read_text().count("\n") == 2
+    test_ids = set(nav_suite.load()["splits"]["test"])
+    for kind, first, second in agents.seen:
+        if kind == "analyse":
+            assert Path(first).is_relative_to(tmp_path / "r0" / "adapt")
+        blob = first + second
+        assert not any(f'"{i}"' in blob or f"/{i}/" in blob for i in test_ids), f"{kind} saw a test instance"
+    assert not (tmp_path / "r0" / "test").exists()
+
+
+def _adapt_cmd(out, budget=4):
+    return [sys.executable, "-m", "adahvla_jax.adapt", "--out", str(out), "--budget", str(budget),
+            "--repeats", "1", "--test-repeats", "1", "--report-test-repeats", "0"]
+
+
+def _graph_summary(out):
+    g = json.loads((out / "restart_0" / "graph.json").read_text())
+    return [(n["index"], n["parent"], n["revision"], n["digest"], n["status"],
+             n["adapt"] and n["adapt"]["success_rate"], n["assessment"] and n["assessment"]["verdict"])
+            for n in g["nodes"]], g["selected"]
+
+
+@pytest.mark.slow
+def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    full = tmp_path / "full"
+    subprocess.run(_adapt_cmd(full), check=True, env=env, capture_output=True, timeout=900)
+    cut = tmp_path / "cut"
+    p = subprocess.Popen(_adapt_cmd(cut), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                         start_new_session=True)
+    graph = cut / "restart_0" / "graph.json"
+    deadline = time.time() + 600
+    while time.time() < deadline:  # kill once two candidates are evaluated
+        if graph.exists():
+            try:
+                g = json.loads(graph.read_text())
+            except json.JSONDecodeError:
+                g = {"nodes": []}
+            if sum(n["status"] == "evaluated" for n in g["nodes"]) >= 2:
+                break
+        time.sleep(0.2)
+    os.killpg(p.pid, signal.SIGKILL)
+    p.wait()
+    done = {n["index"] for n in json.loads(graph.read_text())["nodes"] if n["status"] == "evaluated"}
+    stamps = {f: f.stat().st_mtime_ns for i in done for f in (cut / "restart_0" / "adapt" / f"c{i:02d}" / "evidence").glob("*")}
+    subprocess.run([sys.executable, "-m", "adahvla_jax.adapt", "--resume", str(cut)], check=True, env=env,
+                   capture_output=True, timeout=900)
+    assert _graph_summary(cut) == _graph_summary(full)
+    assert all(f.stat().st_mtime_ns == t for f, t in stamps.items()), "an evaluated candidate was re-run"
+    a, b = json.loads((full / "selected.json").read_text()), json.loads((cut / "selected.json").read_text())
+    assert a["success_rate"] == b["success_rate"]
+
+
+class _FakeLLM(BaseHTTPRequestHandler):
+    script: dict = {}
+    calls: list = []
+
+    def log_message(self, *a):
+        pass
+
+    def do_POST(self):
+        body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
+        role = json.loads(body["messages"][-1]["content"])["role"]
+        _FakeLLM.calls.append((role, self.headers.get("Authorization")))
+        queue = _FakeLLM.script[role]
+        kind, content = queue.pop(0) if len(queue) > 1 else queue[0]
+        if kind == "sleep":
+            time.sleep(content)
+            content = "{}"
+        text = content if isinstance(content, str) else json.dumps(content)
+        doc = {"choices": [{"message": {"content": text}}], "usage": {"prompt_tokens": 10, "completion_tokens": 5}}
+        data = json.dumps(doc).encode()
+        try:
+            self.send_response(200)
+            self.send_header("Content-Type", "application/json")
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+        except BrokenPipeError:  # the client timed out first: that is the point of the test
+            pass
+
+
+def test_llm_agents_against_a_fake_server(tmp_path, monkeypatch):
+    from adapt.llm_agents import LLMAgents
+    good = BY_NAME["progress-confirm-twice"]
+    hyp = {"hypotheses": [{"name": "confirm", "signature": "lost_after_advance", "mechanism": "progress",
+                           "hypothesis": "single verdict advances too early", "evidence": [],
+                           "expected_effect": "fewer early advances", "indicator": "tag logged",
+                           "falsifier": "no change"}]}
+    _FakeLLM.script = {
+        "analysis": [("ok", hyp)],
+        "revision": [("ok", {"abstain": False, "hypothesis_index": 0, "tag": "x",
+                             "edits": [{"old": "this text is not in the file", "new": "y"}]}),
+                     ("ok", {"abstain": False, "hypothesis_index": 0, "tag": good.tag, "predicted_effect": "+",
+                             "edits": [{"old": o, "new": n} for o, n in good.edits]}),
+                     ("ok", "{not json"), ("ok", "{not json"), ("ok", "{not json"), ("ok", "{not json")],
+        "assessment": [("sleep", 3.0)],
+    }
+    _FakeLLM.calls = []
+    server = ThreadingHTTPServer(("127.0.0.1", 0), _FakeLLM)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    monkeypatch.delenv("http_proxy", raising=False)
+    monkeypatch.delenv("HTTP_PROXY", raising=False)
+    try:
+        acfg, ecfg = _cfgs(budget=5)
+        agents = LLMAgents(acfg, make_reasoner(ecfg.harness, 0, None), f"http://127.0.0.1:{server.server_port}/v1",
+                           "fake-model", "sk-test-secret", timeout_s=1.0, retries=1, backoff_s=0.01)
+        r = Restart(tmp_path / "r0", acfg, ecfg, registry.HARNESSES["initial"], agents, AdaptationMemory(None))
+        r.run()
+    finally:
+        server.shutdown()
+    g = json.loads((tmp_path / "r0" / "graph.json").read_text())
+    statuses = [(n["status"], n["review"]["reason"]) for n in g["nodes"][1:]]
+    assert statuses[0][0] == "ineligible" and "does not apply" in statuses[0][1]
+    assert statuses[1][0] == "evaluated"
+    assert any("revision" in f for f in agents.failures)  # the malformed replies, recorded
+    assert any("assessment" in f for f in agents.failures)  # the timeout, recorded
+    assert g["nodes"][2]["assessment"]["verdict"] in ("supported", "falsified", "untested")
+    assert all(auth == "Bearer sk-test-secret" for _, auth in _FakeLLM.calls)
+    assert agents.chat.usage["requests"] >= len(_FakeLLM.calls) and agents.chat.usage["prompt_tokens"] > 0
+    for f in (tmp_path / "r0").rglob("*"):
+        if f.is_file():
+            assert b"sk-test-secret" not in f.read_bytes(), f"the API key leaked into {f}"
+    assert "sk-test-secret" not in repr(agents.chat)
