@@ -142,7 +142,7 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
         results.update({"suite": suite["version"], "split": cfg.split, "harness": name,
                         "harness_path": str(candidates[name]),
                         "harness_digest": digests[name], "wall_seconds": round(wall, 2),
-                        "batch": len(items), "config": _jsonable(asdict(cfg))})
+                        "batch": len(items), "config": jsonable(asdict(cfg))})
         if outs.get(name):
             Path(outs[name]).mkdir(parents=True, exist_ok=True)
             (Path(outs[name]) / "results.json").write_text(json.dumps(results, indent=1))
@@ -157,11 +157,11 @@ def _executor_kwargs(cfg: EvalConfig) -> dict:
     return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
 
 
-def _jsonable(x):
+def jsonable(x):
     if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
+        return {k: jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     return x
 
 

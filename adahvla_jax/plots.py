@@ -57,7 +57,7 @@ def plot_trajectories(out: Path, suite: dict, instance_ids: list[str], runs: dic
                 p = np.array(doc["path"])
                 ok = doc["outcome"]["metrics"].get("success") if doc["outcome"]["metrics"] else None
                 ax.plot(p[:, 0], p[:, 1], color=colors[k % 4], lw=1.2,
-                        label=f"{label} ({'success' if ok else doc['outcome']['status']})".strip())
+                        label=f"{label}: {'success' if ok else 'fail, ' + doc['outcome']['status']}".strip(': '))
         ax.set_title(f"{iid}: {inst['instruction'][:60]}...", fontsize=6)
         ax.legend(fontsize=5, loc="lower right")
     for ax in list(axes.flat)[n:]:

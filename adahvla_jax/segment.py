@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from adahvla_jax.sharding import local_mesh, shard
 from envs_mjx.go2 import constants as C
 from executors.base import Context, Frames, command
 
@@ -92,25 +93,36 @@ def _c_program(env, executor, loco):
     return jax.jit(act), jax.jit(ctrl)
 
 
+def _cached(build, env, executor, loco):
+    key = _program_key(env, executor, loco)
+    if key not in _PROGRAMS:
+        _PROGRAMS[key] = build(env, executor, loco)
+    return _PROGRAMS[key]
+
+
 class MjxSegment:
+    """On several local devices the batch is sharded over them (adahvla_jax.sharding)."""
+
     def __init__(self, env, executor, loco):
         self.env, self.executor = env, executor
-        key = _program_key(env, executor, loco)
-        if key not in _PROGRAMS:
-            _PROGRAMS[key] = _mjx_program(env, executor, loco)
-        self._run, self._frame = _PROGRAMS[key]
-        self.model = env.physics.model
-        self.seg_table = jnp.asarray(env.seg_table, jnp.int16)
+        self._run, self._frame = _cached(_mjx_program, env, executor, loco)
+        self.mesh = local_mesh(env.batch)
+        self.model = shard(env.physics.model, self.mesh, env.batch, env.physics.model_axes)
+        self.seg_table = shard(jnp.asarray(env.seg_table, jnp.int16), self.mesh, env.batch)
+
+    def _shard(self, tree):
+        return shard(tree, self.mesh, self.env.batch)
 
     def init(self, seed):
-        data = self.env.init()
-        es = self.executor.init(self.env.batch, seed)
+        data = self._shard(self.env.init())
+        es = self._shard(self.executor.init(self.env.batch, seed))
         return data, es, self._frame(self.model, self.seg_table, data)
 
     def run(self, carry, query, ctx, active):
         data, es, frame = carry
+        query, ctx, active = self._shard((query, ctx, jnp.asarray(active)))
         data, es, frame, actions, poses, finite = self._run(
-            self.model, self.seg_table, data, es, frame, query, ctx, jnp.asarray(active))
+            self.model, self.seg_table, data, es, frame, query, ctx, active)
         actions, poses, (seg, depth, gid), finite = jax.device_get((actions, poses, frame, finite))
         return (data, es, frame), Boundary(np.asarray(actions), np.asarray(poses), np.asarray(seg),
                                            np.asarray(depth), np.asarray(gid), np.asarray(finite))
@@ -119,10 +131,7 @@ class MjxSegment:
 class CSegment:
     def __init__(self, env, executor, loco):
         self.env, self.executor = env, executor
-        key = _program_key(env, executor, loco)
-        if key not in _PROGRAMS:
-            _PROGRAMS[key] = _c_program(env, executor, loco)
-        self._act, self._ctrl = _PROGRAMS[key]
+        self._act, self._ctrl = _cached(_c_program, env, executor, loco)
 
     def init(self, seed):
         state = self.env.init()

@@ -74,8 +74,7 @@ def _configs(args):
 
 def run(args) -> dict:
     from adahvla_jax import registry
-    from adahvla_jax.evaluate import evaluate_candidates, make_reasoner
-    from adapt.agents import OfflineAgents
+    from adahvla_jax.evaluate import evaluate_candidates, jsonable, make_reasoner
     from adapt.loop import Restart
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
@@ -84,7 +83,7 @@ def run(args) -> dict:
     acfg, ecfg = _configs(args)
     atomic_write(out / "config.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in vars(args).items()},
-                                                 "adapt": asdict(acfg), "eval": _plain(asdict(ecfg))}, indent=1))
+                                                 "adapt": asdict(acfg), "eval": jsonable(asdict(ecfg))}, indent=1))
     memory = AdaptationMemory(args.memory or out / "memory")
     initial = registry.resolve_harness(args.harness)
     selected = []
@@ -125,8 +124,28 @@ def run(args) -> dict:
     top = {"success_rate": float(np.mean(srs)), "success_rate_sd": float(np.std(srs, ddof=1)) if len(srs) > 1 else 0.0,
            "restarts": selected, "split": "test", "suite": args.suite}
     atomic_write(out / "selected.json", json.dumps(top, indent=1))
+    _baseline_paths(out, ecfg, selected[0])
     write_report(out)
     return top
+
+
+def _baseline_paths(out: Path, ecfg, first: dict) -> None:
+    """Single VLA, Initial and the adapted harness on the same test instances, drawn top-down."""
+    from adahvla_jax import registry
+    from adahvla_jax.evaluate import evaluate_candidates
+    from adahvla_jax.plots import plot_trajectories
+    suite = registry.load_suite(ecfg.env.suite)
+    ids = suite["splits"]["test"][:3]
+    cfg = replace(ecfg, split="test", limit=3, rollout=replace(ecfg.rollout, repeats=1))
+    r0 = out / "restart_0"
+    runs = {"Single VLA": out / "baselines" / "single-vla", "Initial": out / "baselines" / "initial",
+            "Adapted": out / "baselines" / "adapted"}
+    sources = {"Single VLA": registry.HARNESSES["single-vla"], "Initial": r0 / "candidates" / "c00.py",
+               "Adapted": Path(first["source"])}
+    todo = {k: v for k, v in sources.items() if not (runs[k] / "results.json").exists()}
+    if todo:
+        evaluate_candidates(cfg, todo, {k: runs[k] for k in todo}, show_progress=False)
+    plot_trajectories(out, suite, ids, runs=runs)
 
 
 def _agents(args, acfg, reasoner):
@@ -138,14 +157,6 @@ def _agents(args, acfg, reasoner):
         raise ValueError("--agents llm needs --base-url and --model")
     return LLMAgents(acfg, reasoner, args.base_url, args.model, os.environ.get(args.api_key_env),
                      max_tokens_total=args.max_tokens_total)
-
-
-def _plain(x):
-    if isinstance(x, dict):
-        return {k: _plain(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
-    return x
 
 
 def main(argv=None) -> int:

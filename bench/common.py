@@ -136,7 +136,7 @@ class Setup:
                 "nthread": getattr(e.physics, "nthread", None)}
 
 
-def make_setup(backend: str, body: str, batch: int, suite_name: str = "navila-lh") -> Setup:
+def make_setup(backend: str, body: str, batch: int, suite_name: str = "navila-lh", jit_init: bool = False) -> Setup:
     from adahvla_jax import registry
     from envs_mjx.go2.nav_env import EnvConfig, NavBatch
     from executors.base import Context
@@ -149,6 +149,9 @@ def make_setup(backend: str, body: str, batch: int, suite_name: str = "navila-lh
     instances = [pool[b % len(pool)] for b in range(batch)]
     cfg = EnvConfig(suite=suite_name, body=body, backend=backend)
     env = NavBatch(cfg, instances, layouts)
+    if jit_init and backend == "mjx":  # NavBatch.init runs mjx.forward eagerly: minutes on a GPU
+        import jax
+        env.physics.init = jax.jit(env.physics.init)
     # The evaluator's executor config (adahvla_jax.evaluate._executor_kwargs): same compile key.
     executor = registry.make_executor("navila-procedural",
                                       config=NavilaConfig(width=cfg.width, height=cfg.height, noise=0.04))

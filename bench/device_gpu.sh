@@ -7,7 +7,7 @@ set -u
 BODIES=${1:-"go2 base"}; BATCHES=${2:-"1024 4096"}; BUDGET=${3:-420}
 OUT=${OUT:-/tmp/out}; RES=/tmp/bench_results; mkdir -p "$OUT" "$RES" /tmp/site
 export PYTHONUNBUFFERED=1
-exec > >(tee "$OUT/log.txt") 2>&1
+exec > >(tee -a "$OUT/log.txt") 2>&1
 need=()
 for pair in mujoco:mujoco-3 mujoco.mjx:mujoco_mjx flax.struct:flax msgpack:msgpack etils.epath:etils \
             absl:absl_py glfw:glfw trimesh:trimesh rich:rich mujoco_menagerie:mujoco_menagerie; do
@@ -25,7 +25,7 @@ mkdir -p .menagerie && tar xf .menagerie/menagerie.tar.xz -C .menagerie || exit 
 export MENAGERIE_ROOT=$PWD/.menagerie/menagerie
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
-timeout $((BUDGET + 150)) python3 -m bench.throughput --backend mjx --body $BODIES --batch $BATCHES \
-  --reps 5 --nseg 3 --engine-decisions 3 --budget-s "$BUDGET" --out "$RES"
+timeout $((BUDGET + ${GRACE:-150})) python3 -m bench.throughput --backend mjx --body $BODIES --batch $BATCHES \
+  --reps ${REPS:-3} --nseg ${NSEG:-1} --engine-decisions 3 --jit-init --budget-s "$BUDGET" --out "$RES"
 echo "bench rc=$?"
 tar czf "$OUT/results.tgz" -C "$RES" . && ls -la "$RES"

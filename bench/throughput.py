@@ -71,7 +71,8 @@ def run_one(backend: str, body: str, batch: int, args, device: dict) -> dict:
     from bench.common import HostLoad, make_setup
     t0, load = now(), HostLoad()
     rec = {"device": device, "backend": backend, "body": body, "batch": batch}
-    setup = make_setup(backend, body, batch)
+    setup = make_setup(backend, body, batch, jit_init=args.jit_init)
+    rec["jit_init"] = bool(args.jit_init and backend == "mjx")
     rec["scene"] = setup.scene()
     rec["setup_s"] = now() - t0
     if backend == "mujoco":
@@ -165,6 +166,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--ceiling-steps", type=int, default=1000, help="C ceiling: steps in one rollout call")
     ap.add_argument("--engine-decisions", type=int, default=4, help="decision boundaries of the engine run (0: skip)")
     ap.add_argument("--budget-s", type=float, default=0.0, help="skip configs started after this many seconds")
+    ap.add_argument("--jit-init", action="store_true",
+                    help="mjx: jit NavBatch.init for the benchmark's own batch (eager init takes minutes on a GPU)")
     ap.add_argument("--plot-only", action="store_true", help="only redraw the plots from --out/*.json")
     return ap
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from pathlib import Path
 
@@ -230,7 +229,8 @@ def main(argv=None) -> int:
     ap.add_argument("--nthread", type=int, default=None)
     ap.add_argument("--out", type=Path, default=Path("runs/go2_eval"))
     args = ap.parse_args(argv)
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    from executors.go2_policy.train import set_cpu_xla_flags
+    set_cpu_xla_flags()
     args.out.mkdir(parents=True, exist_ok=True)
     results, traces = {}, {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):

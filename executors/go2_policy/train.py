@@ -51,6 +51,18 @@ SMOKE = PPOConfig(num_timesteps=320, num_evals=3, num_envs=8, batch_size=8, num_
                   policy_hidden=(16, 16), value_hidden=(16, 16))
 
 
+def set_cpu_xla_flags() -> None:
+    """MJX on a CPU needs --xla_cpu_use_fusion_emitters=false (deep kinematic chains), set before
+    JAX starts. jaxlib 0.11 no longer knows the flag and aborts on it, so only older ones get it."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        major, minor = (int(x) for x in version("jaxlib").split(".")[:2])
+    except (PackageNotFoundError, ValueError):
+        return
+    if (major, minor) < (0, 11) and "XLA_FLAGS" not in os.environ:
+        os.environ["XLA_FLAGS"] = "--xla_cpu_use_fusion_emitters=false"
+
+
 class TimeBudgetReached(Exception):
     pass
 
@@ -158,9 +170,13 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
 
 
 def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s: float | None = None,
-          show_bar: bool = True) -> dict:
+          show_bar: bool = True, checkpoints: str = "orbax") -> dict:
     t0 = time.time()
-    from executors.go2_policy import brax_compat  # noqa: F401 - before brax.training
+    from executors.go2_policy import brax_compat  # before brax.training
+    if checkpoints == "none":
+        brax_compat.stub_orbax_if_missing()
+    elif checkpoints != "orbax":
+        raise ValueError(f"unknown checkpoints mode {checkpoints!r}; known: orbax, none")
     import jax
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
@@ -172,6 +188,8 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     ckpt_root = out / "checkpoints"
     restore, offset, prev = None, 0, {}
     if resume:
+        if checkpoints != "orbax":
+            raise ValueError("--resume needs --checkpoints orbax")
         restore = _latest_checkpoint(ckpt_root)
         if restore is None:
             raise FileNotFoundError(f"--resume: no checkpoint under {ckpt_root}")
@@ -216,7 +234,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
             randomization_fn=functools.partial(randomize, foot_geoms=tuple(int(g) for g in c.foot_geoms)),
             run_evals=False, log_training_metrics=True,
             progress_fn=rec.progress, policy_params_fn=rec.params,
-            save_checkpoint_path=str((ckpt_root / f"run{run_k}").resolve()),
+            save_checkpoint_path=str((ckpt_root / f"run{run_k}").resolve()) if checkpoints == "orbax" else None,
             restore_checkpoint_path=str(restore.resolve()) if restore else None,
         )
     except TimeBudgetReached as e:
@@ -229,7 +247,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     steps_this_run = rec.steps
     info = {
         **{k: meta_base[k] for k in ("env", "ppo", "device")},
-        "jax": jax.__version__, "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
+        "jax": jax.__version__, "checkpoints": checkpoints, "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
         "env_steps_this_run": steps_this_run, "total_env_steps": offset + steps_this_run,
         "wall_s_this_run": wall, "wall_s_total": float(prev.get("wall_s_total", 0.0)) + wall,
         "train_sps_median": sorted(rec.sps)[len(rec.sps) // 2] if rec.sps else None,
@@ -258,19 +276,21 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int)
     ap.add_argument("--sim-dt", type=float, default=0.002)
     ap.add_argument("--contacts", choices=("floor", "all"), default="floor")
+    ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
+                    help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
     ap.add_argument("--no-bar", action="store_true")
     args = ap.parse_args(argv)
     if args.smoke:
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    # MJX on a CPU needs this before JAX starts (deep kinematic chains).
-    os.environ.setdefault("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=false")
+    set_cpu_xla_flags()
     from envs_mjx.go2.joystick import JoystickConfig
     ppo_cfg = SMOKE if args.smoke else PPOConfig()
     over = {k: v for k, v in (("num_envs", args.num_envs), ("num_timesteps", args.num_timesteps),
                               ("num_evals", args.num_evals), ("seed", args.seed)) if v is not None}
     ppo_cfg = replace(ppo_cfg, **over)
     env_cfg = JoystickConfig(sim_dt=args.sim_dt, contacts=args.contacts)
-    train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar)
+    train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,
+          checkpoints=args.checkpoints)
     return 0
 
 

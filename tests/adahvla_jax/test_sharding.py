@@ -1,0 +1,49 @@
+"""Sharding the instance axis over 4 (forced host) devices gives the single-device results,
+instance by instance. Each run is a fresh process: the device count is fixed when JAX starts."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCRIPT = r"""
+import json, sys
+import jax
+from adahvla_jax import registry
+from adahvla_jax.engine import Item, RolloutConfig, run_batch
+from envs_mjx.go2 import suite as s
+from envs_mjx.go2.nav_env import EnvConfig
+from executors.navila_procedural import NavilaConfig, NavilaProcedural
+from harness.reasoners.grounded import GroundedReasoner
+from harness.sandbox import revision_digest
+suite = s.load()
+path = registry.HARNESSES["initial"]
+d = revision_digest(path.read_text())
+insts = [i for i in suite["instances"] if i["id"] in suite["splits"]["test"]][:4]
+items = [Item(f"{i['id']}", d, i, 0) for i in insts]
+out = run_batch(items, suite, EnvConfig(width=16, height=12, backend="mjx"), NavilaProcedural(NavilaConfig(width=16, height=12)),
+                {d: str(path)}, GroundedReasoner(), RolloutConfig(max_decisions=4))
+from adahvla_jax import segment
+prog = next(iter(segment._PROGRAMS.values()))[0]
+print(json.dumps({"devices": len(jax.local_devices()), "compiled_for": prog._cache_size(), "out": [[o.key, o.status, o.decisions, o.metrics] for o in out]}))
+"""
+
+
+def _run(devices: int) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(ROOT),
+               XLA_FLAGS=f"--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count={devices}")
+    p = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_four_devices_equal_one():
+    one, four = _run(1), _run(4)
+    assert one["devices"] == 1 and four["devices"] == 4
+    assert four["compiled_for"] == 1  # one program, its inputs split over the 4 devices
+    for a, b in zip(one["out"], four["out"]):
+        assert a[:3] == b[:3]
+        for k in a[3]:
+            assert abs(a[3][k] - b[3][k]) < 1e-4, (a[0], k, a[3][k], b[3][k])
