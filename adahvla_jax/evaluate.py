@@ -50,6 +50,8 @@ class EvalConfig:
     rollout: object = None
     split: str = "test"
     limit: int = 0
+    process: int = 0  # multi-host: this process takes items[process::processes]
+    processes: int = 1
 
 
 ABLATIONS = ("task_plan", "buffer_reset", "recover", "completion", "compact_context")
@@ -83,7 +85,7 @@ def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show
     path = registry.resolve_harness(cfg.harness.harness)
     results = evaluate_candidates(cfg, {cfg.harness.harness: path}, {cfg.harness.harness: out},
                                   api_key=api_key, show_progress=show_progress)[cfg.harness.harness]
-    if out:
+    if out and cfg.process == 0:
         try:
             from adahvla_jax.plots import plot_trajectories
             suite = registry.load_suite(cfg.env.suite)
@@ -120,6 +122,8 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
             for iid in ids:
                 items.append(Item(f"{name}/{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options))
                 names.append(name)
+    if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
+        items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
     executor = registry.make_executor(cfg.executor.name, **_executor_kwargs(cfg))
     reasoner = reasoner or make_reasoner(cfg.harness, cfg.rollout.seed, api_key)
     dirs = [outs.get(n) for n in names]
@@ -145,8 +149,32 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
                         "batch": len(items), "config": jsonable(asdict(cfg))})
         if outs.get(name):
             Path(outs[name]).mkdir(parents=True, exist_ok=True)
-            (Path(outs[name]) / "results.json").write_text(json.dumps(results, indent=1))
+            part = "results.json" if cfg.processes == 1 else f"results.p{cfg.process}.json"
+            (Path(outs[name]) / part).write_text(json.dumps(results, indent=1))
         out[name] = results
+    if cfg.processes > 1:
+        out = _merge_processes(cfg, outs, out, suite)
+    return out
+
+
+def _merge_processes(cfg: EvalConfig, outs: dict, out: dict, suite: dict) -> dict:
+    """Multi-host: wait for every process, then process 0 merges their per-process results
+    (the output folder must be shared between hosts)."""
+    from jax.experimental import multihost_utils
+
+    from adahvla_jax.engine import Outcome
+    from adahvla_jax.summary import summarize
+    multihost_utils.sync_global_devices("adahvla-jax evaluate: results written")
+    if cfg.process != 0:
+        return out
+    for name, folder in outs.items():
+        if not folder:
+            continue
+        parts = [json.loads((Path(folder) / f"results.p{k}.json").read_text()) for k in range(cfg.processes)]
+        outcomes = [Outcome(**o) for p in parts for o in p["per_instance"]]
+        merged = {**parts[0], **summarize(outcomes, cfg.rollout.repeats), "processes": cfg.processes}
+        (Path(folder) / "results.json").write_text(json.dumps(merged, indent=1))
+        out[name] = merged
     return out
 
 
@@ -192,6 +220,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--camera", default="40x30", help="camera resolution WxH")
     ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
     ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
+    ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
+    ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
+    ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -199,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     _prepare_jax(args.backend)
+    from adahvla_jax.sharding import initialize_distributed
+    process, processes = initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     from adahvla_jax.summary import print_table
     from adahvla_jax.engine import RolloutConfig
     from envs_mjx.go2.nav_env import EnvConfig
@@ -216,7 +249,7 @@ def main(argv=None) -> int:
                               base_url=args.base_url, model=args.model),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions),
-        split=args.split, limit=args.limit)
+        split=args.split, limit=args.limit, process=process, processes=processes)
     try:
         results = evaluate(cfg, args.out, api_key=os.environ.get(args.api_key_env),
                            show_progress=not args.no_progress)

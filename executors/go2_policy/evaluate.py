@@ -13,8 +13,8 @@ the rollout engine runs it: once per 20 ms control step.
 Errors, per control step (20 ms) and per NaVILA tick (0.5 s means, the scale of one action):
 ``lin``: |vx - vx_cmd| (body frame), ``planar``: |(vx, vy) - (vx_cmd, 0)|, ``ang``:
 |w_z - w_cmd|. A fall: trunk below 0.15 m, tilt past 60 degrees or non-finite physics; a fallen
-episode's steps after the fall are left out of the errors. Writes eval_<backend>.json and
-eval.png (both backends when both ran) under --out.
+episode's steps after the fall are left out of the errors. Writes eval_<backend>.json (with episode 0's trace)
+and eval.png (every backend evaluated into --out) under --out.
 """
 
 from __future__ import annotations
@@ -180,11 +180,13 @@ def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Pat
         raise ValueError(f"unknown backend {backend!r}; known: mjx, mujoco")
     out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name,
            "params_sha256": policy.digest, "policy_env_steps": policy.meta.get("env_steps"), **timing,
-           **metrics(rec, actions, cmds_step, spt)}
+           **metrics(rec, actions, cmds_step, spt),
+           "trace_episode0": {"vx": np.round(rec[0, :, 0], 4).tolist(), "wz": np.round(rec[0, :, 2], 4).tolist(),
+                              "vx_cmd": cmds_step[0, :, 0].tolist(), "wz_cmd": cmds_step[0, :, 1].tolist()}}
     return out, rec, cmds_step
 
 
-def plot(results: dict[str, dict], traces: dict[str, tuple], path: Path) -> bool:
+def plot(results: dict[str, dict], path: Path) -> bool:
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -203,12 +205,13 @@ def plot(results: dict[str, dict], traces: dict[str, tuple], path: Path) -> bool
     ax[0].set_xticks(np.arange(len(keys)) + w * (len(names) - 1) / 2, [f"{k} {s}" for s, k in keys], fontsize=8)
     ax[0].set(title="mean tracking error (m/s | rad/s)")
     ax[0].legend(fontsize=8)
-    for b, (rec, cmd) in traces.items():
-        t = np.arange(rec.shape[1]) * 0.02
-        ax[1].plot(t, rec[0, :, 0], lw=0.8, label=f"vx {b}")
-        ax[2].plot(t, rec[0, :, 2], lw=0.8, label=f"w_z {b}")
-        ax[1].plot(t, cmd[0, :, 0], "k", lw=1.2)
-        ax[2].plot(t, cmd[0, :, 1], "k", lw=1.2)
+    for b, r in results.items():
+        tr = r["trace_episode0"]
+        t = np.arange(len(tr["vx"])) * 0.02
+        ax[1].plot(t, tr["vx"], lw=0.8, label=f"vx {b}")
+        ax[2].plot(t, tr["wz"], lw=0.8, label=f"w_z {b}")
+    ax[1].plot(t, tr["vx_cmd"], "k", lw=1.2)
+    ax[2].plot(t, tr["wz_cmd"], "k", lw=1.2)
     ax[1].set(title="episode 0: vx (m/s), command in black", xlabel="s")
     ax[2].set(title="episode 0: yaw rate (rad/s), command in black", xlabel="s")
     ax[1].legend(fontsize=8)
@@ -232,11 +235,10 @@ def main(argv=None) -> int:
     from executors.go2_policy.train import set_cpu_xla_flags
     set_cpu_xla_flags()
     args.out.mkdir(parents=True, exist_ok=True)
-    results, traces = {}, {}
+    results = {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):
-        res, rec, cmds = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread)
+        res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread)
         results[b] = res
-        traces[b] = (rec[:1], cmds[:1])
         (args.out / f"eval_{b}.json").write_text(json.dumps(res, indent=2))
         print(json.dumps({"backend": b, "episodes": res["episodes"], "fall_rate": res["fall_rate"],
                           "lin_step": res["per_step"]["lin"]["mean"], "ang_step": res["per_step"]["ang"]["mean"],
@@ -245,9 +247,7 @@ def main(argv=None) -> int:
     for f in args.out.glob("eval_*.json"):  # plot every backend evaluated into this folder
         b = f.stem[len("eval_"):]
         results.setdefault(b, json.loads(f.read_text()))
-    np.savez_compressed(args.out / "traces.npz", **{f"{b}_rec": r for b, (r, _) in traces.items()},
-                        **{f"{b}_cmd": c for b, (_, c) in traces.items()})
-    plot(results, traces, args.out / "eval.png")
+    plot(results, args.out / "eval.png")
     return 0
 
 

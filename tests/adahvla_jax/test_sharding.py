@@ -47,3 +47,25 @@ def test_four_devices_equal_one():
         assert a[:3] == b[:3]
         for k in a[3]:
             assert abs(a[3][k] - b[3][k]) < 1e-4, (a[0], k, a[3][k], b[3][k])
+
+
+def test_two_processes_split_the_items_and_merge(tmp_path):
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    args = [sys.executable, "-m", "adahvla_jax.evaluate", "--split", "adapt", "--limit", "2", "--repeats", "2",
+            "--max-decisions", "3", "--camera", "16x12", "--out", str(tmp_path), "--no-progress",
+            "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id"]
+    procs = [subprocess.Popen(args + [str(k)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+             for k in (0, 1)]
+    for p in procs:
+        p.wait(timeout=300)
+        assert p.returncode == 0, p.stderr.read()[-2000:]
+    parts = [json.loads((tmp_path / f"results.p{k}.json").read_text()) for k in (0, 1)]
+    assert [p["n_rollouts"] for p in parts] == [2, 2]
+    merged = json.loads((tmp_path / "results.json").read_text())
+    assert merged["n_rollouts"] == 4 and merged["processes"] == 2
+    keys = {o["key"] for p in parts for o in p["per_instance"]}
+    assert keys == {o["key"] for o in merged["per_instance"]} and len(keys) == 4
