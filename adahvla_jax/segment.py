@@ -79,7 +79,11 @@ def _mjx_program(env, executor, loco):
     def frame(model, seg_table, data):
         TRACES["count"] += 1
         return env.frames_jax(model, data, seg_table)
-    return jax.jit(segment, donate_argnums=(2, 3)), jax.jit(frame)
+
+    def init(model, qpos):
+        TRACES["count"] += 1
+        return physics.init(model, qpos)
+    return jax.jit(segment, donate_argnums=(2, 3)), jax.jit(frame), jax.jit(init)
 
 
 def _c_program(env, executor, loco):
@@ -105,7 +109,7 @@ class MjxSegment:
 
     def __init__(self, env, executor, loco):
         self.env, self.executor = env, executor
-        self._run, self._frame = _cached(_mjx_program, env, executor, loco)
+        self._run, self._frame, self._init = _cached(_mjx_program, env, executor, loco)
         self.mesh = local_mesh(env.batch)
         self.model = shard(env.physics.model, self.mesh, env.batch, env.physics.model_axes)
         self.seg_table = shard(jnp.asarray(env.seg_table, jnp.int16), self.mesh, env.batch)
@@ -114,7 +118,7 @@ class MjxSegment:
         return shard(tree, self.mesh, self.env.batch)
 
     def init(self, seed):
-        data = self._shard(self.env.init())
+        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
         es = self._shard(self.executor.init(self.env.batch, seed))
         return data, es, self._frame(self.model, self.seg_table, data)
 
