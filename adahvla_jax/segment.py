@@ -123,8 +123,9 @@ class MjxSegment:
         return data, es, self._frame(self.model, self.seg_table, data)
 
     def run(self, carry, query, ctx, active):
-        data, es, frame = carry
-        query, ctx, active = self._shard((query, ctx, jnp.asarray(active)))
+        # inputs in one canonical placement every call (outputs may come back placed otherwise),
+        # so the program compiles once; a no-op on one device
+        data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, actions, poses, finite = self._run(
             self.model, self.seg_table, data, es, frame, query, ctx, active)
         actions, poses, (seg, depth, gid), finite = jax.device_get((actions, poses, frame, finite))
