@@ -83,8 +83,17 @@ def _ablation_rows(out: Path):
                                     ("shared-context", a["shared_context"]), ("single-agent", a["single_agent"]),
                                     ("merge-evidence-hypotheses", a["merge_evidence_hypotheses"])) if v]
             s = json.loads(sel.read_text())
+            graphs = [json.loads(g.read_text()) for g in sorted(d.glob("restart_*/graph.json"))]
+            evaluated = sum(sum(n["status"] == "evaluated" for n in g["nodes"]) for g in graphs)
+            verdicts = {"supported": 0, "falsified": 0, "untested": 0}
+            for g in graphs:
+                for n in g["nodes"]:
+                    if n.get("assessment"):
+                        verdicts[n["assessment"]["verdict"]] += 1
+            chosen = ", ".join(f"c{r['candidate']:02d}" for r in s["restarts"])
             rows.append((d.name, ", ".join(flags) or "full method", s["success_rate"], s["success_rate_sd"],
-                         len(s["restarts"])))
+                         len(s["restarts"]), evaluated, chosen,
+                         "/".join(str(verdicts[k]) for k in ("supported", "falsified", "untested"))))
     return rows
 
 
@@ -108,9 +117,10 @@ def write_report(out: Path) -> Path:
     rows = _ablation_rows(out)
     if rows:
         parts.append("<h2>Runs side by side (ablations)</h2><table border=1 cellpadding=4>"
-                     "<tr><th>run</th><th>flags</th><th>test SR (%)</th><th>restarts</th></tr>")
+                     "<tr><th>run</th><th>flags</th><th>test SR (%)</th><th>restarts</th><th>candidates evaluated"
+                     "</th><th>selected</th><th>verdicts supported/falsified/untested</th></tr>")
         parts += [f"<tr><td>{html.escape(n)}</td><td>{html.escape(f)}</td><td>{m * 100:.1f} ± {s * 100:.1f}</td>"
-                  f"<td>{k}</td></tr>" for n, f, m, s, k in rows]
+                  f"<td>{k}</td><td>{e}</td><td>{c}</td><td>{v}</td></tr>" for n, f, m, s, k, e, c, v in rows]
         parts.append("</table>")
     parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
     if traj.exists():
