@@ -1,0 +1,286 @@
+"""The arena-lh-l1 / arena-lh-l2 suites: 50 long-horizon table-top instances each, a fixed 10/40 split.
+
+In the style of VLA-Arena's Long Horizon levels: L1 chains independent pick-and-place skills
+(any order works); L2 are workflows whose stages depend on each other (open the drawer before
+putting the egg in and close it after; take the mango out of the box before putting the peach in).
+Each instance is a versioned data file entry written by this deterministic generator; loading
+never regenerates, so results stay comparable across generator versions.
+
+    python -m envs_mjx.panda.suite --write     # regenerate the data files (changes the suites!)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from envs_mjx.panda import constants as C
+
+DATA = Path(__file__).parent / "data"
+SUITES = ("arena-lh-l1", "arena-lh-l2")
+N_INSTANCES, N_ADAPT = 50, 10
+SEEDS = {"arena-lh-l1": 2027, "arena-lh-l2": 3027}
+
+
+def version(name: str) -> str:
+    return f"{name}/1"
+
+
+def suite_file(name: str) -> Path:
+    if name not in SUITES:
+        raise ValueError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
+    return DATA / f"{name.replace('-', '_')}_v1.json"
+
+
+def _lying_quat(yaw: float) -> list[float]:
+    """A capsule on its side (local z horizontal), turned by yaw about the vertical."""
+    qy = np.array([math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0])
+    qz = np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+    w1, x1, y1, z1 = qz
+    w2, x2, y2, z2 = qy
+    q = [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+    return [round(v, 6) for v in q]
+
+
+def _footprint(name: str, kind: str) -> tuple[float, float]:
+    """(radius on the table, resting centre height) of a catalogue object."""
+    if kind == "box":
+        return C.BLOCK_HALF * 1.42, C.BLOCK_HALF
+    _, size, _ = C.FRUIT[name]
+    return (size[0] if kind == "sphere" else size[0] + size[1]), size[0]
+
+
+def _container_radius(name: str) -> float:
+    inner, _, _, wall_t, _ = C.CONTAINERS[name]
+    return (inner + wall_t) * 1.42
+
+
+def _free(xy, r, taken, clearance=0.02):
+    return all(math.hypot(xy[0] - x, xy[1] - y) >= r + rr + clearance for x, y, rr in taken)
+
+
+def _sample_xy(rng, r, taken):
+    for _ in range(500):
+        xy = rng.uniform([C.WORK_X[0] + r, C.WORK_Y[0] + r], [C.WORK_X[1] - r, C.WORK_Y[1] - r])
+        if C.REACH[0] <= math.hypot(*xy) <= C.REACH[1] and _free(xy, r, taken):
+            return [round(float(xy[0]), 4), round(float(xy[1]), 4)]
+    return None
+
+
+def _pick_objects(rng):
+    spheres = [n for n, v in C.FRUIT.items() if v[0] == "sphere"]
+    capsules = [n for n, v in C.FRUIT.items() if v[0] == "capsule"]
+    blocks = [f"{c} block" for c in C.BLOCK_COLORS]
+    names = []
+    for pool in (spheres, capsules, blocks):
+        names += [str(n) for n in rng.choice(pool, 2, replace=False)]
+    return names  # in OBJECT_SLOTS order
+
+
+def _place_name(place):
+    return {"plate": "the plate", "bowl": "the bowl", "box": "the box", "drawer": "the drawer"}.get(place, f"the {place}")
+
+
+def _placement(rng, obj, place):
+    """A (text, predicate) pair for putting obj on/in place."""
+    if place in ("bowl", "box", "drawer"):
+        verb = ["put the {o} in {p}", "place the {o} into {p}", "pick up the {o} and put it in {p}"]
+        pred = ["In", obj, place]
+    else:
+        verb = ["put the {o} on {p}", "place the {o} on {p}", "pick up the {o} and place it on {p}"]
+        pred = ["On", obj, place]
+    return verb[rng.integers(len(verb))].format(o=obj, p=_place_name(place)), pred
+
+
+def _layout(rng, names, inside=None):
+    """Container positions and object poses; inside maps an object to the container it starts in."""
+    inside = inside or {}
+    taken, containers = [(0.0, 0.0, 0.25)], {}  # keep the robot's base clear
+    for c in C.CONTAINER_NAMES:
+        xy = _sample_xy(rng, _container_radius(c), taken)
+        if xy is None:
+            return None
+        containers[c] = xy
+        taken.append((*xy, _container_radius(c)))
+    objects = []
+    for (slot, kind), name in zip(C.OBJECT_SLOTS, names):
+        r, z = _footprint(name, kind)
+        where = inside.get(name)
+        if where == "drawer":
+            xy = [C.CABINET_POS[0], C.CABINET_POS[1]]
+            z += C.DRAWER_FLOOR_Z
+        elif where is not None:
+            xy = list(containers[where])
+            z += C.CONTAINERS[where][1]
+        else:
+            xy = _sample_xy(rng, r, taken)
+            if xy is None:
+                return None
+            taken.append((*xy, r))
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        if kind == "capsule":
+            quat = _lying_quat(yaw)
+        elif kind == "box":
+            quat = [round(math.cos(yaw / 2), 6), 0.0, 0.0, round(math.sin(yaw / 2), 6)]
+        else:
+            quat = [1.0, 0.0, 0.0, 0.0]
+        objects.append({"slot": slot, "name": name, "pos": [xy[0], xy[1], round(z + 0.001, 4)], "quat": quat})
+    return containers, objects
+
+
+def _l1(rng, names):
+    """2-3 independent placements; targets are containers or a block."""
+    n = int(rng.integers(2, 4))
+    blocks = [o for o in names if o.endswith("block")]
+    subjects = [str(s) for s in rng.permutation(names)]
+    stages, used_targets = [], []
+    for obj in subjects:
+        if len(stages) == n:
+            break
+        if obj in used_targets:
+            continue
+        targets = ["plate", "bowl", "box"] + [b for b in blocks if b != obj and b not in [s["subject"] for s in stages]]
+        place = targets[rng.integers(len(targets))]
+        if place in used_targets and place.endswith("block"):
+            continue
+        text, pred = _placement(rng, obj, place)
+        stages.append({"text": text, "goal": [pred], "requires": [], "subject": obj})
+        used_targets.append(place)
+    return stages, {}, 0.0
+
+
+def _l2(rng, names):
+    kind = ["drawer_in", "drawer_out", "swap", "clear_stack", "chain_drawer"][rng.integers(5)]
+    fruit = [o for o in names if not o.endswith("block")]
+    blocks = [o for o in names if o.endswith("block")]
+    x, y = [str(v) for v in rng.choice(fruit, 2, replace=False)]
+    if kind in ("swap", "clear_stack"):  # x starts in a container: it must fit lying down
+        fits = [o for o in fruit if _footprint(o, C.FRUIT[o][0])[0] <= 0.06]
+        x = str(fits[rng.integers(len(fits))])
+        y = str([o for o in fruit if o != x][rng.integers(len(fruit) - 1)])
+    open_, close = {"text": "open the drawer", "goal": [["Open"]]}, {"text": "close the drawer", "goal": [["Closed"]]}
+    if kind == "drawer_in":
+        put = _placement(rng, x, "drawer")
+        stages = [dict(open_, requires=[]), {"text": put[0], "goal": [put[1]], "requires": [0]},
+                  dict(close, goal=[["Closed"], put[1]], requires=[1])]
+        return stages, {}, 0.0
+    if kind == "drawer_out":
+        place = ["plate", "bowl", "box"][rng.integers(3)]
+        put = _placement(rng, x, place)
+        stages = [dict(open_, requires=[]),
+                  {"text": f"take the {x} out of the drawer and put it {'in' if place != 'plate' else 'on'} the {place}",
+                   "goal": [put[1], ["Not", ["In", x, "drawer"]]], "requires": [0]},
+                  dict(close, goal=[["Closed"], put[1]], requires=[1])]
+        return stages, {x: "drawer"}, 0.0
+    if kind == "swap":
+        box = ["bowl", "box"][rng.integers(2)]
+        out = _placement(rng, x, "plate")
+        put = _placement(rng, y, box)
+        stages = [{"text": f"take the {x} out of the {box} and put it on the plate",
+                   "goal": [out[1], ["Not", ["In", x, box]]], "requires": []},
+                  {"text": put[0], "goal": [put[1], out[1]], "requires": [0]}]
+        return stages, {x: box}, 0.0
+    if kind == "clear_stack":
+        b = blocks[rng.integers(2)]
+        stages = [{"text": f"take the {x} off the plate", "goal": [["Not", ["On", x, "plate"]]], "requires": []},
+                  {"text": f"put the {b} on the plate", "goal": [["On", b, "plate"]], "requires": [0]},
+                  {"text": f"put the {x} on the {b}", "goal": [["On", x, b], ["On", b, "plate"]], "requires": [1]}]
+        return stages, {x: "plate"}, 0.0
+    # chain_drawer: an independent placement, then a drawer workflow that starts open.
+    place = ["plate", "bowl", "box"][rng.integers(3)]
+    first = _placement(rng, y, place)
+    put = _placement(rng, x, "drawer")
+    stages = [{"text": first[0], "goal": [first[1]], "requires": []},
+              {"text": put[0], "goal": [put[1]], "requires": []},
+              dict(close, goal=[["Closed"], put[1]], requires=[1])]
+    return stages, {}, C.DRAWER_RANGE[1]
+
+
+def _final_goal(stages):
+    """The conjunction every stage leaves true at the end (Open is transient: the drawer is
+    closed again later)."""
+    goal = []
+    for s in stages:
+        for p in s["goal"]:
+            if p[0] != "Open" and p not in goal:
+                goal.append(p)
+    if ["Closed"] in goal:
+        goal = [p for p in goal if p != ["Closed"]] + [["Closed"]]
+    return goal
+
+
+def _instruction(stages):
+    texts = [s["text"] for s in stages]
+    text = ", ".join(texts[:-1]) + ", then " + texts[-1] if len(texts) > 1 else texts[0]
+    return text[0].upper() + text[1:] + "."
+
+
+def make_instance(level: str, rng, iid: str) -> dict | None:
+    names = _pick_objects(rng)
+    stages, inside, drawer = (_l1 if level == "arena-lh-l1" else _l2)(rng, names)
+    if len(stages) < 2:
+        return None
+    lay = _layout(rng, names, inside)
+    if lay is None:
+        return None
+    containers, objects = lay
+    for s in stages:
+        s.pop("subject", None)
+    return {"id": iid, "level": level, "instruction": _instruction(stages), "containers": containers,
+            "drawer": drawer, "objects": objects, "stages": stages, "goal": _final_goal(stages)}
+
+
+def generate(name: str, seed: int | None = None) -> dict:
+    seed = SEEDS[name] if seed is None else seed
+    rng = np.random.default_rng(seed)
+    prefix = "l1" if name.endswith("l1") else "l2"
+    instances, attempts = [], 0
+    while len(instances) < N_INSTANCES:
+        attempts += 1
+        if attempts > 10_000:
+            raise RuntimeError("instance generation did not converge")
+        inst = make_instance(name, rng, f"{prefix}-{len(instances):03d}")
+        if inst is not None:
+            instances.append(inst)
+    order = list(np.random.default_rng(seed + 1).permutation(N_INSTANCES))
+    adapt = sorted(instances[k]["id"] for k in order[:N_ADAPT])
+    test = sorted(instances[k]["id"] for k in order[N_ADAPT:])
+    return {"version": version(name), "seed": seed, "max_steps": C.MAX_STEPS, "control_dt": C.CONTROL_DT,
+            "instances": instances, "splits": {"adapt": adapt, "test": test}}
+
+
+@lru_cache(maxsize=None)
+def load(name: str, path: str | None = None) -> dict:
+    p = Path(path) if path else suite_file(name)
+    if not p.exists():
+        raise FileNotFoundError(f"suite data file {p} is missing; regenerate it with "
+                                f"`python -m envs_mjx.panda.suite --write`")
+    data = json.loads(p.read_text())
+    if data.get("version") != version(name):
+        raise ValueError(f"{p} holds suite version {data.get('version')!r}, expected {version(name)!r}")
+    return data
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--write", action="store_true", help="regenerate the data files")
+    args = ap.parse_args(argv)
+    for name in SUITES:
+        data = generate(name)
+        if args.write:
+            DATA.mkdir(exist_ok=True)
+            suite_file(name).write_text(json.dumps(data, indent=1))
+            print(f"wrote {suite_file(name)}: {len(data['instances'])} instances")
+        else:
+            for inst in data["instances"][:3]:
+                print(inst["id"], inst["instruction"])
+
+
+if __name__ == "__main__":
+    main()
