@@ -19,13 +19,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 
-def _prepare_jax(backend: str | None) -> None:
-    # Must run before JAX starts: MJX on a CPU needs this flag for deep kinematic chains.
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "--xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
-
-
 @dataclass(frozen=True)
 class HarnessConfig:
     harness: str = "initial"
@@ -229,7 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    _prepare_jax(args.backend)
+    from adahvla_jax.jax_setup import prepare_jax
+    prepare_jax()
     from adahvla_jax.sharding import initialize_distributed
     process, processes = initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     from adahvla_jax.summary import print_table

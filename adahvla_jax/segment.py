@@ -111,10 +111,17 @@ class MjxSegment:
         self.env, self.executor = env, executor
         self._run, self._frame, self._init = _cached(_mjx_program, env, executor, loco)
         self.mesh = local_mesh(env.batch)
-        self.model = shard(env.physics.model, self.mesh, env.batch, env.physics.model_axes)
-        self.seg_table = shard(jnp.asarray(env.seg_table, jnp.int16), self.mesh, env.batch)
+        self.model = self._place(env.physics.model, env.physics.model_axes)
+        self.seg_table = self._place(jnp.asarray(env.seg_table, jnp.int16))
+
+    def _place(self, tree, axes=None):
+        if self.mesh is None:
+            return jax.device_put(tree, jax.local_devices()[0])
+        return shard(tree, self.mesh, self.env.batch, axes)
 
     def _shard(self, tree):
+        if self.mesh is None:  # committed like the outputs, so the second call reuses the first's program
+            return jax.device_put(tree, jax.local_devices()[0])
         return shard(tree, self.mesh, self.env.batch)
 
     def init(self, seed):
@@ -135,7 +142,7 @@ class MjxSegment:
 
 class CSegment:
     def __init__(self, env, executor, loco):
-        self.env, self.executor = env, executor
+        self.env, self.executor, self.loco = env, executor, loco
         self._act, self._ctrl = _cached(_c_program, env, executor, loco)
 
     def init(self, seed):
@@ -149,9 +156,13 @@ class CSegment:
         for t in range(C.TICKS_PER_DECISION):
             es, action = self._act(es, seg, depth, query, _first_tick_only(ctx, t))
             cmd = np.asarray(command(action)) * active[:, None]
-            for _ in range(env.steps_per_tick):
+            if getattr(self.loco, "open_loop", False):  # ctrl depends on the command only: one call a tick
                 u = np.asarray(self._ctrl(cmd, phys.qpos(state), phys.qvel(state)))
-                state = phys.step(state, u, env.nsub, active)
+                state = phys.step(state, u, env.nsub * env.steps_per_tick, active)
+            else:
+                for _ in range(env.steps_per_tick):
+                    u = np.asarray(self._ctrl(cmd, phys.qpos(state), phys.qvel(state)))
+                    state = phys.step(state, u, env.nsub, active)
             seg, depth, gid = env.frames_host(state, active)
             actions.append(np.asarray(action))
             poses.append(np.asarray(env.pose2d(phys.qpos(state))))

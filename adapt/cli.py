@@ -173,9 +173,8 @@ def main(argv=None) -> int:
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else
                     (None if v == "None" else v))
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "--xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+    from adahvla_jax.jax_setup import prepare_jax
+    prepare_jax()
     try:
         top = run(args)
     except (ValueError, FileNotFoundError) as e:

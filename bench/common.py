@@ -20,17 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def prepare_jax() -> None:
-    """Before JAX starts: MJX on a CPU needs this flag for deep kinematic chains (DESIGN.md). The
-    XLA of jaxlib 0.11 (the GPU machines) aborts on it as an unknown flag, so only on older ones."""
-    from importlib import metadata
-    try:
-        old = tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2]) < (0, 11)
-    except (metadata.PackageNotFoundError, ValueError):
-        old = False
-    flags = os.environ.get("XLA_FLAGS", "")
-    if old and "--xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+from adahvla_jax.jax_setup import prepare_jax  # noqa: E402,F401 - re-exported for bench modules
 
 
 def now() -> float:

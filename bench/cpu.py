@@ -119,6 +119,12 @@ def variants(setup: Setup, state: np.ndarray) -> dict:
     return out
 
 
+def _cpu() -> float:
+    import os
+    t = os.times()
+    return t.user + t.system
+
+
 def _time(f, n):
     t = now()
     for _ in range(n):
@@ -150,18 +156,23 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 2, ceiling_steps: int = 100
     carry, _ = seg.run(carry, setup.query, setup.ctx_first, setup.active)  # jit compile + one segment
     first_s = now() - t
     steps = setup.batch * setup.steps_per_segment
-    ceil, full, parts, load = [], [], [], HostLoad()
+    ceil, full, parts, whatif, load = [], [], [], [], HostLoad()
+    cpu_c, cpu_s = [], []  # process CPU seconds (all threads) per ceiling call / per segment
     for _ in range(reps):  # interleaved, so a busy host hits ceiling and rollout alike
         tc = ts = 0.0
         for _ in range(nseg):
+            c0 = _cpu()
             tc += ceiling_call(setup, carry[0], ceiling_steps)
-            t = now()
+            c1, t = _cpu(), now()
             carry, _ = seg.run(carry, setup.query, setup.ctx, setup.active)
             ts += now() - t
+            cpu_c.append(c1 - c0)
+            cpu_s.append(_cpu() - c1)
         ceil.append(setup.batch * ceiling_steps * nseg / tc)
         full.append(ts / nseg)
         carry, T = timed_segment(seg, carry, setup.query, setup.ctx, setup.active)
         parts.append(T)
+        whatif.append(variants(setup, carry[0]))
     seg_s = median(full)
     ratios = [steps / f / c for f, c in zip(full, ceil)]
     br = {k: median([p[k] for p in parts]) for k in parts[0]}
@@ -180,9 +191,12 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 2, ceiling_steps: int = 100
         "ceiling": {"steps_per_s": ceiling, "reps": ceil, "method": f"CPhysics.step, one call of "
                     f"{ceiling_steps} steps, constant ctrl, from the rollout's state", "compile_s": 0.0},
         "ratio_per_rep": ratios, "ratio_median_of_reps": median(ratios), "host_load": load.read(),
+        # CPU seconds per physics step, ceiling over rollout: less sensitive to other load on the host
+        # than wall time, blind to threads waiting on each other
+        "ratio_cpu_time": (median(cpu_c) / (setup.batch * ceiling_steps)) / (median(cpu_s) / steps),
         "rollout": {"segment_s": seg_s, "steps_per_s": steps / seg_s, "reps_segment_s": full,
                     "segments_per_rep": nseg, "init_s": init_s, "first_segment_s": first_s,
                     "compile_s_derived": first_s - seg_s, "method": "CSegment.run"},
         "breakdown_per_segment": br_out,
-        "variants_per_segment": variants(setup, carry[0]),
+        "variants_per_segment": {k: median([w[k] for w in whatif]) for k in whatif[0]},
     }

@@ -68,8 +68,7 @@ def executor_program(setup: Setup):
 
 def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
     from adahvla_jax.segment import MjxSegment
-    env, phys = setup.env, setup.env.physics
-    B, steps = setup.batch, setup.batch * setup.steps_per_segment
+    env, steps = setup.env, setup.batch * setup.steps_per_segment
     out = {}
 
     # -- the real segment path: init, first call (compile + run), steady state
@@ -95,25 +94,23 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
                       "segments_per_rep": nseg, "init_s": init_s, "first_segment_s": warm[0],
                       "second_segment_s": warm[1], "compile_s_derived": sum(warm) - 2 * seg_s,
                       "method": "MjxSegment.run (jit + device_get)",
-                      "note": "init_s is NavBatch.init (eager vmap of mjx.forward). The second call "
-                              "compiles the segment again: MjxSegment.init returns uncommitted arrays, "
-                              "the segment's outputs are committed, and jit keys on that."}
+                      "note": "second_segment_s well above segment_s means the segment compiled twice "
+                              "(seen before commit 3f5018a: uncommitted init arrays vs committed outputs)"}
 
     # -- device program vs host transfer of one segment, through the same compiled program
     data, es, frame = carry
-    q = jax.device_put(setup.query)
-    ctx = jax.device_put(setup.ctx)
-    active = jnp.asarray(setup.active)
+    place = getattr(seg, "_shard", lambda tree: jax.device_put(tree))  # MjxSegment.run's placement
+    q, ctx, active = place((setup.query, setup.ctx, jnp.asarray(setup.active)))
     dev, xfer = [], []
     for _ in range(reps):
         t = now()
+        data, es, frame = place((data, es, frame))
         data, es, frame, actions, poses, finite = _block(seg._run(seg.model, seg.seg_table, data, es, frame,
                                                                   q, ctx, active))
         dev.append(now() - t)
         t = now()
         jax.device_get((actions, poses, frame, finite))
         xfer.append(now() - t)
-    carry = (data, es, frame)
 
     # -- the ceiling = the physics piece
     prog = physics_program(setup)
@@ -162,7 +159,6 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
         "host_glue_s_derived": seg_s - median(dev) - median(xfer),
         "compile_s": {"physics": ceil_compile, "sensors": sens_compile, "executor_locomotion": ex_compile},
     }
-    del carry, d
     return out
 
 

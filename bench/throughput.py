@@ -34,6 +34,7 @@ from pathlib import Path
 from bench.common import now, prepare_jax
 
 TARGETS = {("mujoco", "go2", "cpu"): 0.70, ("mjx", None, "gpu"): 0.50}  # ratio floors (the issue)
+MAX_OTHER_CORES = 0.5  # a CPU run with more cores busy elsewhere is marked unreliable
 
 
 def slug(s: str) -> str:
@@ -100,15 +101,22 @@ def run_one(backend: str, body: str, batch: int, args, device: dict) -> dict:
     floor = target_for(backend, body, device["platform"], batch)
     rec["summary"] = {
         "steps_per_s": full, "ceiling_steps_per_s": ceil, "ratio": full / ceil,
-        "ratio_median_of_reps": rec.get("ratio_median_of_reps"),
+        "ratio_median_of_reps": rec.get("ratio_median_of_reps"), "ratio_cpu_time": rec.get("ratio_cpu_time"),
         "engine_steps_per_s": ok_eng["steps_per_s"] if ok_eng else None,
         "engine_ratio": ok_eng["steps_per_s"] / ceil if ok_eng and ok_eng["steps_per_s"] else None,
         "compile_s": {"ceiling": rec["ceiling"]["compile_s"], "segment_derived": rec["rollout"]["compile_s_derived"]},
-        "run_s_per_segment": rec["rollout"]["segment_s"], "physics_steps_per_segment": rec["scene"]["physics_steps_per_segment"],
+        "run_s_per_segment": rec["rollout"]["segment_s"],
+        "physics_steps_per_segment": rec["scene"]["physics_steps_per_segment"],
         "target_ratio": floor, "target_met": None if floor is None else full / ceil >= floor,
     }
     rec["bench_wall_s"] = now() - t0
     rec["host_load"] = load.read()
+    busy = (rec["host_load"].get("other_cores") or 0.0) > MAX_OTHER_CORES and device["platform"] == "cpu"
+    rec["summary"]["reliable"] = not busy
+    if busy and floor is not None:  # wall-clock ratios on a CPU shared with other work mean little
+        rec["summary"]["target_met"] = None
+        rec["summary"]["target_note"] = (f"host busy with other work ({rec['host_load']['other_cores']} cores): "
+                                         f"not judged; see ratio_cpu_time and rerun on a quiet host")
     return rec
 
 
@@ -143,7 +151,8 @@ def plot(out: Path) -> list[Path]:
         ax.set_yscale("log")
         ax.set_xlabel("batch (instances)")
         ax.set_ylabel("physics env-steps / s")
-        ax.set_title(f"{backend} / {body} on {kind} ({platform}, {rs[0]['device']['cpu_count']} CPUs)", fontsize=9)
+        name = rs[0]["device"].get("cpu_model", kind) if platform == "cpu" else kind
+        ax.set_title(f"{backend} / {body} on {name} ({platform}, {rs[0]['device']['cpu_count']} CPUs)", fontsize=9)
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(fontsize=8)
         fig.tight_layout()
@@ -203,7 +212,8 @@ def main(argv=None) -> int:
                     eng = f", engine {s['engine_steps_per_s']:,.0f}" if s["engine_steps_per_s"] else ""
                     print(f"{backend:6s} {body:4s} B={batch:<5d} rollout {s['steps_per_s']:>11,.0f} steps/s, "
                           f"ceiling {s['ceiling_steps_per_s']:>11,.0f}, ratio {s['ratio']:.2f}{eng}"
-                          f"{'' if s['target_met'] is None else ' target ' + ('met' if s['target_met'] else 'MISSED')}",
+                          f"{'' if s['target_met'] is None else ' target ' + ('met' if s['target_met'] else 'MISSED')}"
+                          f"{'' if s['reliable'] else ' (host busy: unreliable)'}",
                           flush=True)
                 else:
                     print(f"{backend} {body} B={batch}: {rec['error']}", flush=True)

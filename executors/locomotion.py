@@ -23,6 +23,7 @@ class BaseServo:
 
 class Go2Stance:
     name = "go2-stance"
+    open_loop = True  # its controls ignore the state: the C engine may hold them for a whole tick
 
     def __init__(self, home_ctrl: np.ndarray):
         self.home = jnp.asarray(home_ctrl, jnp.float32)

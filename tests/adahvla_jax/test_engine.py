@@ -112,6 +112,9 @@ def test_another_harness_revision_does_not_recompile(tmp_path, backend):
     out = run_batch(items, suite, env, ex, second, GroundedReasoner(), cfg)
     assert all(o.decisions == 2 for o in out)
     assert segment.TRACES["count"] == traces, "a new harness revision recompiled the segment"
+    for program in segment._PROGRAMS.values():  # and no silent recompile for a new placement
+        for fn in program:
+            assert fn._cache_size() <= 1
 
 
 def test_mjx_and_c_backends_agree_on_a_rollout(tmp_path):
