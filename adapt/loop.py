@@ -18,7 +18,7 @@ import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from adapt.assess import compare, verdict
+from adapt.assess import compare
 from adapt.graph import RevisionGraph
 from adapt.memory import AdaptationMemory
 from adapt.review import review

@@ -22,7 +22,7 @@ def review(path: Path, eval_cfg) -> tuple[bool, str]:
     if "API_VERSION" not in source:
         return False, "interface broken: no API_VERSION"
     from adahvla_jax import registry
-    from adahvla_jax.engine import Item, RolloutConfig, run_batch
+    from adahvla_jax.engine import Item, run_batch
     from adahvla_jax.evaluate import _executor_kwargs
     from harness.reasoners.grounded import GroundedReasoner
     from harness.sandbox import revision_digest

@@ -1,8 +1,7 @@
 """A batch of navigation instances on one physics backend: the world below the decision boundary.
 
-``NavBatch`` compiles the scene once for its body mode, writes each instance's layout into the
-batched model fields, and turns camera ray hits into segmentation / depth (pure JAX on `mjx`,
-numpy on `mujoco`) and, at decision boundaries only, RGB for the harness and the evidence.
+``NavBatch`` compiles the scene once for its body mode and writes each instance's layout into the
+batched model fields; frames from the camera come from CameraBatch.
 """
 
 from __future__ import annotations
@@ -14,6 +13,7 @@ import numpy as np
 
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2 import world
+from envs_mjx.batch_base import CameraBatch
 from envs_mjx.physics import Camera, CPhysics, MjxPhysics, check_backend
 
 
@@ -27,7 +27,9 @@ class EnvConfig:
     nthread: int = 0  # C engine threads; 0 = one per core
 
 
-class NavBatch:
+class NavBatch(CameraBatch):
+    SEG_NONE = C.SEG_NONE
+
     def __init__(self, config: EnvConfig, instances: list[dict], layouts: dict[str, dict]):
         check_backend(config.backend)
         self.config = config
@@ -49,41 +51,6 @@ class NavBatch:
         self.nsub = max(1, int(round(C.CONTROL_DT / self.model.opt.timestep)))
         self.steps_per_tick = int(round(C.TICK_S / C.CONTROL_DT))
         self.batch = len(instances)
-
-    def init(self):
-        if self.config.backend == "mjx":
-            return self.physics.init(self.physics.model, self.qpos0)
-        return self.physics.init(self.qpos0)
-
-    def close(self):
-        if hasattr(self.physics, "close"):
-            self.physics.close()
-
-    # ---- sensing ------------------------------------------------------------------------------
-    def frames_jax(self, model, data, seg_table):
-        """Pure JAX: segmentation [B, H, W] int16, depth [B, H, W], geom ids [B, H*W]."""
-        import jax.numpy as jnp
-        gid, dist = self.physics.cast(model, data)
-        seg = jnp.where(gid >= 0, jnp.take_along_axis(seg_table, jnp.maximum(gid, 0), axis=1), C.SEG_NONE)
-        shape = (gid.shape[0], self.config.height, self.config.width)
-        return seg.reshape(shape).astype(jnp.int16), dist.reshape(shape).astype(jnp.float32), gid
-
-    def frames_host(self, state, active=None):
-        """The C engine's equivalent of frames_jax, in numpy."""
-        gid, dist = self.physics.cast(state, active)
-        seg = np.where(gid >= 0, np.take_along_axis(self.seg_table, np.maximum(gid, 0), axis=1), C.SEG_NONE)
-        shape = (gid.shape[0], self.config.height, self.config.width)
-        return seg.reshape(shape).astype(np.int16), dist.reshape(shape).astype(np.float32), gid
-
-    def rgb(self, gid: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Host: a shaded RGB image [B, H, W, 3] uint8 from ray hits (flat colour, distance fog)."""
-        gid = np.asarray(gid)
-        col = np.take_along_axis(self.rgb_table, np.maximum(gid, 0)[..., None], axis=1)
-        sky = np.array([0.62, 0.70, 0.80], np.float32)
-        fog = np.exp(-np.asarray(depth).reshape(gid.shape) / 9.0)[..., None]
-        img = np.where(gid[..., None] >= 0, col * (0.35 + 0.65 * fog), sky)
-        h, w = self.config.height, self.config.width
-        return (np.clip(img, 0, 1) * 255).astype(np.uint8).reshape(gid.shape[0], h, w, 3)
 
     # ---- state read-out -----------------------------------------------------------------------
     def pose2d(self, qpos) -> np.ndarray:

@@ -15,6 +15,7 @@ import numpy as np
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import world
 from envs_mjx.panda.predicates import GoalTables, compile_goals
+from envs_mjx.batch_base import CameraBatch
 from envs_mjx.physics import Camera, CPhysics, MjxPhysics, check_backend
 
 CAMERAS = ("agentview", "wrist")
@@ -40,7 +41,11 @@ def make_camera(slots: world.Slots, name: str, width: int, height: int) -> Camer
     raise ValueError(f"unknown camera {name!r}; known: {', '.join(CAMERAS)}")
 
 
-class PandaBatch:
+class PandaBatch(CameraBatch):
+    SEG_NONE = C.SEG_NONE
+    SKY = np.array([0.80, 0.82, 0.85], np.float32)
+    FALLOFF, AMBIENT = 4.0, 0.45
+
     def __init__(self, config: BatchConfig, instances: list[dict]):
         check_backend(config.backend)
         self.config = config
@@ -61,36 +66,3 @@ class PandaBatch:
         self.batch = len(instances)
         self.home_ctrl = np.tile(world.HOME_CTRL, (self.batch, 1))
 
-    def init(self):
-        if self.config.backend == "mjx":
-            return self.physics.init(self.physics.model, self.qpos0)
-        return self.physics.init(self.qpos0)
-
-    def close(self):
-        if hasattr(self.physics, "close"):
-            self.physics.close()
-
-    def frames_jax(self, model, data, seg_table):
-        """Pure JAX: segmentation [B, H, W] int16, depth [B, H, W], geom ids [B, H*W]."""
-        import jax.numpy as jnp
-        gid, dist = self.physics.cast(model, data)
-        seg = jnp.where(gid >= 0, jnp.take_along_axis(seg_table, jnp.maximum(gid, 0), axis=1), C.SEG_NONE)
-        shape = (gid.shape[0], self.config.height, self.config.width)
-        return seg.reshape(shape).astype(jnp.int16), dist.reshape(shape).astype(jnp.float32), gid
-
-    def frames_host(self, state, active=None):
-        """The C engine's equivalent of frames_jax, in numpy."""
-        gid, dist = self.physics.cast(state, active)
-        seg = np.where(gid >= 0, np.take_along_axis(self.seg_table, np.maximum(gid, 0), axis=1), C.SEG_NONE)
-        shape = (gid.shape[0], self.config.height, self.config.width)
-        return seg.reshape(shape).astype(np.int16), dist.reshape(shape).astype(np.float32), gid
-
-    def rgb(self, gid: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Host: a shaded RGB image [B, H, W, 3] uint8 from ray hits (flat colour, depth shading)."""
-        gid = np.asarray(gid)
-        col = np.take_along_axis(self.rgb_table, np.maximum(gid, 0)[..., None], axis=1)
-        sky = np.array([0.80, 0.82, 0.85], np.float32)
-        shade = np.exp(-np.asarray(depth).reshape(gid.shape) / 4.0)[..., None]
-        img = np.where(gid[..., None] >= 0, col * (0.45 + 0.55 * shade), sky)
-        h, w = self.config.height, self.config.width
-        return (np.clip(img, 0, 1) * 255).astype(np.uint8).reshape(gid.shape[0], h, w, 3)
