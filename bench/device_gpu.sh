@@ -26,6 +26,6 @@ export MENAGERIE_ROOT=$PWD/.menagerie/menagerie
 nvidia-smi --query-gpu=name,memory.total,driver_version,clocks.sm,clocks.max.sm --format=csv
 python3 -c "import jax, mujoco; print('jax', jax.__version__, jax.devices(), 'mujoco', mujoco.__version__)"
 timeout $((BUDGET + ${GRACE:-150})) python3 -m bench.throughput --backend mjx --body $BODIES --batch $BATCHES \
-  --reps ${REPS:-3} --nseg ${NSEG:-1} --engine-decisions 3 --jit-init --budget-s "$BUDGET" --out "$RES"
+  --reps ${REPS:-3} --nseg ${NSEG:-1} --engine-decisions ${ENGINE:-3} --jit-init --budget-s "$BUDGET" --out "$RES"
 echo "bench rc=$?"
 tar czf "$OUT/results.tgz" -C "$RES" . && ls -la "$RES"
