@@ -178,7 +178,7 @@ def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Pat
         rec, timing = run_mujoco(policy, cmds_step, seed, nthread)
     else:
         raise ValueError(f"unknown backend {backend!r}; known: mjx, mujoco")
-    out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name,
+    out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name, "params_file": str(params or DEFAULT_PARAMS),
            "params_sha256": policy.digest, "policy_env_steps": policy.meta.get("env_steps"), **timing,
            **metrics(rec, actions, cmds_step, spt),
            "trace_episode0": {"vx": np.round(rec[0, :, 0], 4).tolist(), "wz": np.round(rec[0, :, 2], 4).tolist(),

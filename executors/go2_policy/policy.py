@@ -83,7 +83,7 @@ def mlp_action(params: dict, obs):
 
 
 class Go2Policy:
-    name = "go2-ppo"
+    """``name`` carries the params digest: the rollout engine caches compiled programs by name."""
 
     def __init__(self, params_path: Path | str = DEFAULT_PARAMS):
         params, meta = load_params(Path(params_path))
@@ -91,6 +91,7 @@ class Go2Policy:
             raise ValueError("this policy needs its last action: Go2Policy is stateless")
         self.meta = meta
         self.digest = meta["sha256"]
+        self.name = f"go2-ppo@{self.digest[:12]}"
         self.params = jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), params)
         robot = meta["robot"]
         self.home_qpos = jnp.asarray(robot["home_qpos"], jnp.float32)

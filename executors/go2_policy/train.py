@@ -264,6 +264,20 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     return info
 
 
+def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
+    """Copy a run's exported actor into the package (params/go2_joystick.msgpack + .json), its
+    sidecar extended with the run's training record."""
+    from executors.go2_policy.policy import DEFAULT_PARAMS, load_params, save_params
+    dest = dest or DEFAULT_PARAMS
+    params, meta = load_params(run_dir / "params.msgpack")
+    info = json.loads((run_dir / "train_info.json").read_text()) if (run_dir / "train_info.json").exists() else {}
+    keep = ("device", "jax", "total_env_steps", "wall_s_total", "wall_s_this_run", "train_sps_median",
+            "overall_sps_this_run", "stopped_early_by_time_budget", "time_budget_s", "checkpoints", "final")
+    meta = {k: v for k, v in meta.items() if k not in ("params_file", "sha256")}
+    meta["training"] = {**{k: info.get(k) for k in keep}, "note": note}
+    return save_params(dest, params, meta)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/go2_policy"))
@@ -274,19 +288,28 @@ def main(argv=None) -> int:
     ap.add_argument("--num-timesteps", type=int)
     ap.add_argument("--num-evals", type=int)
     ap.add_argument("--seed", type=int)
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--num-minibatches", type=int)
     ap.add_argument("--sim-dt", type=float, default=0.002)
     ap.add_argument("--contacts", choices=("floor", "all"), default="floor")
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
                     help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
     ap.add_argument("--no-bar", action="store_true")
+    ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's policy into the package and exit")
+    ap.add_argument("--note", default="", help="with --ship: a line for the training record")
     args = ap.parse_args(argv)
+    if args.ship:
+        print(json.dumps(ship(args.ship, note=args.note)["training"], indent=2))
+        return 0
     if args.smoke:
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
     set_cpu_xla_flags()
     from envs_mjx.go2.joystick import JoystickConfig
     ppo_cfg = SMOKE if args.smoke else PPOConfig()
     over = {k: v for k, v in (("num_envs", args.num_envs), ("num_timesteps", args.num_timesteps),
-                              ("num_evals", args.num_evals), ("seed", args.seed)) if v is not None}
+                              ("num_evals", args.num_evals), ("seed", args.seed),
+                              ("batch_size", args.batch_size), ("num_minibatches", args.num_minibatches))
+            if v is not None}
     ppo_cfg = replace(ppo_cfg, **over)
     env_cfg = JoystickConfig(sim_dt=args.sim_dt, contacts=args.contacts)
     train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,

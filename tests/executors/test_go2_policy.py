@@ -1,0 +1,136 @@
+"""The learned Go2 policy: brax shim, shipped params (golden output), training and evaluation CLIs."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from executors.go2_policy import brax_compat
+from executors.go2_policy.policy import DEFAULT_PARAMS, Go2Policy, load_params, sha256
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_shim_restores_the_removed_jax_functions_on_brax_pmap_axis():
+    import brax.training.agents.ppo.train as ppo_train
+    assert hasattr(jax, "device_put_replicated") and hasattr(jax, "device_put_sharded")
+    assert ppo_train._PMAP_AXIS_NAME == brax_compat.BRAX_PMAP_AXIS
+    x = jax.device_put_replicated({"a": jnp.arange(3.0)}, jax.local_devices()[:1])
+    assert x["a"].shape == (1, 3)
+    # the same sharding a pmap over brax's axis returns, so a second epoch does not recompile
+    y = jax.pmap(lambda v: v * 2, axis_name=brax_compat.BRAX_PMAP_AXIS)(x["a"])
+    assert x["a"].sharding == y.sharding
+    assert brax_compat.install() == brax_compat.PATCHED  # idempotent
+
+
+def test_orbax_stub_lets_brax_ppo_import_without_orbax():
+    code = ("import sys; sys.modules['tensorstore'] = None\n"
+            "from executors.go2_policy import brax_compat\n"
+            "assert brax_compat.stub_orbax_if_missing()\n"
+            "import brax.training.agents.ppo.train\n"
+            "import orbax.checkpoint as ocp\n"
+            "try:\n    ocp.PyTreeCheckpointer\nexcept RuntimeError as e:\n    print('stub:', e)\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "stub: orbax-checkpoint is not installed" in out.stdout
+    assert brax_compat.stub_orbax_if_missing() is False  # here the real orbax is installed
+
+
+NEEDS_PARAMS = pytest.mark.skipif(not DEFAULT_PARAMS.exists(),
+                                  reason="no trained Go2 params shipped yet: issue 3 needs its GPU training run")
+
+
+@NEEDS_PARAMS
+def test_shipped_params_are_small_digested_and_documented():
+    params, meta = load_params(DEFAULT_PARAMS)
+    assert DEFAULT_PARAMS.stat().st_size < 400_000
+    assert meta["sha256"] == sha256(DEFAULT_PARAMS)
+    for key in ("env_steps", "device", "env", "ppo", "robot", "training"):
+        assert key in meta, key
+    assert meta["env"]["obs_last_action"] is False  # stateless: ctrl(cmd, qpos, qvel)
+    assert params["obs_mean"].shape == (36,) and params["layers"][-1]["bias"].shape == (24,)
+
+
+@NEEDS_PARAMS
+def test_policy_constants_match_the_world_model():
+    from envs_mjx.go2 import world
+    model, _ = world.build_model("go2")
+    pol = Go2Policy()
+    np.testing.assert_allclose(pol.home_qpos, model.key("home").qpos, atol=1e-6)
+    np.testing.assert_allclose(pol.home_ctrl, model.key("home").ctrl, atol=1e-6)
+    np.testing.assert_allclose(pol.ctrl_lo, model.actuator_ctrlrange[:, 0], atol=1e-6)
+
+
+def _golden_inputs():
+    pol = Go2Policy()
+    rng = np.random.default_rng(7)
+    qpos = np.tile(np.asarray(pol.home_qpos), (3, 1))
+    qpos[:, 7:] += rng.uniform(-0.2, 0.2, (3, 12))
+    qpos[1, 3:7] = [np.cos(0.3), 0.0, 0.0, np.sin(0.3)]
+    qvel = rng.normal(0.0, 0.3, (3, 18))
+    cmd = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, np.pi / 6]], np.float32)
+    return pol, cmd, qpos.astype(np.float32), qvel.astype(np.float32)
+
+
+# ctrl of the shipped params (sha256 in params/go2_joystick.json) on _golden_inputs(); re-pin when
+# the params are retrained.
+GOLDEN = [
+    [-0.019297, 0.893329, -1.705841, -0.020011, 0.945167, -1.657855,
+     -0.001157, 0.908305, -1.703944, -0.003384, 0.954872, -1.721548],
+    [-0.054591, 0.985601, -1.757652, 0.016091, 1.063510, -1.613510,
+     -0.032577, 0.959310, -1.609548, -0.013148, 0.962387, -1.606088],
+    [-0.044887, 0.964826, -1.703448, -0.097193, 1.040603, -1.720871,
+     0.089114, 0.990070, -1.571718, -0.008871, 0.835064, -1.626094],
+]
+
+
+@NEEDS_PARAMS
+def test_golden_output():
+    pol, cmd, qpos, qvel = _golden_inputs()
+    assert pol.digest == "e70e7a4d8433173c6381a0997f03dd7511880cb0653e7a9422b29ea94f9209b1"
+    out = np.asarray(jax.jit(pol.ctrl)(cmd, qpos, qvel))
+    assert out.shape == (3, 12)
+    assert np.all(out >= np.asarray(pol.ctrl_lo) - 1e-6) and np.all(out <= np.asarray(pol.ctrl_hi) + 1e-6)
+    np.testing.assert_allclose(out, np.asarray(GOLDEN, np.float32), atol=1e-5)
+
+
+@pytest.mark.slow
+def test_train_smoke_writes_policy_curve_and_checkpoints_and_resumes(tmp_path):
+    env = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "executors.go2_policy.train", "--smoke", "--no-bar",  # noqa: E731
+                                     "--out", str(tmp_path), *a], cwd=ROOT, env=env, capture_output=True,
+                                    text=True, timeout=600)
+    out = run()
+    assert out.returncode == 0, out.stderr[-3000:]
+    info = json.loads((tmp_path / "train_info.json").read_text())
+    assert info["total_env_steps"] >= 320 and info["wall_s_this_run"] > 0 and info["checkpoints"] == "orbax"
+    assert json.loads((tmp_path / "curve.json").read_text())
+    assert (tmp_path / "curve.png").exists()
+    assert sorted(p.name for p in (tmp_path / "checkpoints" / "run0").iterdir() if p.name.isdigit())
+    pol = Go2Policy(tmp_path / "params.msgpack")  # the export loads as the shipped policy does
+    assert np.isfinite(np.asarray(pol.ctrl(np.zeros((1, 2)), pol.home_qpos[None], np.zeros((1, 18))))).all()
+    out = run("--resume", "--num-timesteps", "160", "--num-evals", "2")
+    assert out.returncode == 0, out.stderr[-3000:]
+    info2 = json.loads((tmp_path / "train_info.json").read_text())
+    assert info2["resumed_from"].endswith("000000000320") and info2["total_env_steps"] == 320 + 160
+    assert (tmp_path / "checkpoints" / "run1").is_dir()
+
+
+@pytest.mark.slow
+def test_evaluate_both_backends_agree_on_a_short_horizon(tmp_path):
+    from executors.go2_policy import evaluate
+    assert evaluate.main(["--backend", "both", "--episodes", "2", "--seconds", "1", "--out", str(tmp_path)]) == 0
+    r = {b: json.loads((tmp_path / f"eval_{b}.json").read_text()) for b in ("mjx", "mujoco")}
+    for b in r.values():
+        assert b["episodes"] == 2 and b["falls"] == 0 and b["steps_per_episode"] == 50
+        assert set(b["per_tick"]) == {"lin", "planar", "ang"} and "pass" in b
+    # the same policy, model and commands on both engines: close over one second
+    assert abs(r["mjx"]["per_step"]["lin"]["mean"] - r["mujoco"]["per_step"]["lin"]["mean"]) < 0.03
+    assert abs(r["mjx"]["per_step"]["ang"]["mean"] - r["mujoco"]["per_step"]["ang"]["mean"]) < 0.05
+    assert (tmp_path / "eval.png").exists()
