@@ -164,7 +164,7 @@ def metrics(rec: np.ndarray, actions: np.ndarray, cmds_step: np.ndarray, steps_p
 
 
 def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Path | None = None,
-             nthread: int | None = None) -> tuple[dict, np.ndarray, np.ndarray]:
+             nthread: int | None = None, chunk: int = 100) -> tuple[dict, np.ndarray, np.ndarray]:
     from envs_mjx.go2 import constants as C
     from executors.go2_policy.policy import DEFAULT_PARAMS, Go2Policy
     policy = Go2Policy(params or DEFAULT_PARAMS)
@@ -175,10 +175,16 @@ def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Pat
     if backend == "mjx":
         rec, timing = run_mjx(policy, cmds_step, seed)
     elif backend == "mujoco":
-        rec, timing = run_mujoco(policy, cmds_step, seed, nthread)
+        # CPhysics keeps one MjModel per instance (28 MB each for the Go2 world): chunk the batch.
+        parts = [run_mujoco(policy, cmds_step[i:i + chunk], seed + i, nthread) for i in range(0, episodes, chunk)]
+        rec = np.concatenate([p[0] for p in parts])
+        timing = {**parts[0][1], "chunk": chunk, **{k: float(sum(p[1][k] for p in parts))
+                                                    for k in ("run_s", "policy_s", "physics_steps")}}
+        timing["physics_steps_per_s"] = timing["physics_steps"] / (timing["run_s"] - timing["policy_s"])
     else:
         raise ValueError(f"unknown backend {backend!r}; known: mjx, mujoco")
-    out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name, "params_file": str(params or DEFAULT_PARAMS),
+    out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name,
+           "params_file": str(params or DEFAULT_PARAMS),
            "params_sha256": policy.digest, "policy_env_steps": policy.meta.get("env_steps"), **timing,
            **metrics(rec, actions, cmds_step, spt),
            "trace_episode0": {"vx": np.round(rec[0, :, 0], 4).tolist(), "wz": np.round(rec[0, :, 2], 4).tolist(),
@@ -230,6 +236,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--nthread", type=int, default=None)
+    ap.add_argument("--chunk", type=int, default=100, help="mujoco: episodes per CPhysics batch (memory)")
     ap.add_argument("--out", type=Path, default=Path("runs/go2_eval"))
     args = ap.parse_args(argv)
     from executors.go2_policy.train import set_cpu_xla_flags
@@ -237,7 +244,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):
-        res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread)
+        res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread, args.chunk)
         results[b] = res
         (args.out / f"eval_{b}.json").write_text(json.dumps(res, indent=2))
         print(json.dumps({"backend": b, "episodes": res["episodes"], "fall_rate": res["fall_rate"],
