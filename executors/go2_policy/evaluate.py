@@ -124,6 +124,10 @@ def run_mujoco(policy, cmds_step: np.ndarray, seed: int, nthread: int | None = N
                  "physics_steps": E * T * nsub, "physics_steps_per_s": E * T * nsub / (run_s - t_pol)}
 
 
+def _mean(x: np.ndarray):
+    return float(x.mean()) if x.size else None
+
+
 def metrics(rec: np.ndarray, actions: np.ndarray, cmds_step: np.ndarray, steps_per_tick: int) -> dict:
     """Tracking errors and falls from per-step records."""
     E, T, _ = rec.shape
@@ -150,9 +154,9 @@ def metrics(rec: np.ndarray, actions: np.ndarray, cmds_step: np.ndarray, steps_p
     act_tick = actions[:, :nt]
     for name, ids in KINDS.items():
         sel = np.isin(act_tick, ids) & ok_t
-        out["by_action_kind_per_tick"][name] = {k: float(err_t[k][sel].mean()) for k in err_t}
+        out["by_action_kind_per_tick"][name] = {k: _mean(err_t[k][sel]) for k in err_t}
         sel_s = np.isin(act_step, ids) & ok
-        out["by_action_kind_per_tick"][name].update({f"{k}_per_step": float(err[k][sel_s].mean()) for k in err})
+        out["by_action_kind_per_tick"][name].update({f"{k}_per_step": _mean(err[k][sel_s]) for k in err})
     out["targets"] = TARGETS
     out["pass"] = {
         "per_step": bool(out["per_step"]["lin"]["mean"] <= TARGETS["lin"] and out["per_step"]["ang"]["mean"] <= TARGETS["ang"]
