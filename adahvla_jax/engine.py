@@ -99,7 +99,7 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
     layouts = {lay["name"]: lay for lay in suite["layouts"]}
     B = len(items)
     env = NavBatch(env_config, [it.instance for it in items], layouts)
-    segment = make_segment(env, executor, for_body(env_config.body, env.model))
+    segment = make_segment(env, executor, for_body(env_config.body, env.model, env_config.locomotion))
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
         np.array([hash_seed(it.instance["id"], it.repeat) for it in items], np.uint32))
     carry = segment.init(keys)

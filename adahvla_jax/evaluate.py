@@ -199,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--body", choices=("base", "go2"), default="base",
                     help="base: trunk on planar joints (fast); go2: legged Menagerie Go2")
+    ap.add_argument("--locomotion", default="",
+                    help="go2 body: go2-ppo (default, the shipped learned policy), go2-stance (stands "
+                         "still; throughput only) or a path to a trained policy .msgpack")
     ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None,
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
     ap.add_argument("--executor", default="navila-procedural", help="registered executor name or module:attr")
@@ -236,7 +239,7 @@ def main(argv=None) -> int:
         raise SystemExit(f"--camera must look like 40x30, got {args.camera!r}")
     cfg = EvalConfig(
         env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
-                      width=w, height=h),
+                      width=w, height=h, locomotion=args.locomotion),
         executor=ExecutorConfig(name=args.executor),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,

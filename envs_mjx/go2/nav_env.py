@@ -21,6 +21,7 @@ from envs_mjx.physics import Camera, CPhysics, MjxPhysics, check_backend
 class EnvConfig:
     suite: str = "navila-lh"
     body: str = "base"  # base | go2
+    locomotion: str = ""  # "" = the body's default (executors.locomotion.for_body)
     backend: str = "mujoco"  # mjx | mujoco
     width: int = 40
     height: int = 30
