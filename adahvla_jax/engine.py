@@ -9,21 +9,14 @@ only that instance, with the reason recorded.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, field
 
 import jax
 import numpy as np
 
 from adahvla_jax.evidence import EvidenceLog
-from adahvla_jax.segment import make_segment
-from envs_mjx.go2 import constants as C
-from envs_mjx.go2.nav_env import EnvConfig, NavBatch
-from envs_mjx.go2.nav_task import episode_metrics, goal_progress
-from executors.base import ACTIONS, Context
-from executors.locomotion import for_body
-from harness.api import Frame, Observation, Task
-from harness.reasoners.grounded import FrameView
+from executors.base import Context
+from harness.api import Frame, Task
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
 
@@ -92,31 +85,35 @@ class Reasoners:
         return validate_reply(kind, reply)
 
 
-def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, revisions: dict,
+def make_world(suite: dict, env_config, instances: list[dict], executor):
+    """The world a suite runs in: the Panda table top for arena-lh-*, else navigation."""
+    if suite["version"].startswith("arena-lh"):
+        from adahvla_jax.arm_world import ArmWorld
+        return ArmWorld(suite, env_config, instances, executor)
+    from adahvla_jax.nav_world import NavWorld
+    return NavWorld(suite, env_config, instances, executor)
+
+
+def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: dict,
               reasoner, config: RolloutConfig, evidence: EvidenceLog | None = None,
               progress=None) -> list[Outcome]:
     """Roll out every item to completion; returns one Outcome per item, in order."""
-    layouts = {lay["name"]: lay for lay in suite["layouts"]}
     B = len(items)
-    env = NavBatch(env_config, [it.instance for it in items], layouts)
-    segment = make_segment(env, executor, for_body(env_config.body, env.model, env_config.locomotion))
+    world = make_world(suite, env_config, [it.instance for it in items], executor)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
         np.array([hash_seed(it.instance["id"], it.repeat) for it in items], np.uint32))
-    carry = segment.init(keys)
+    carry = world.init(keys)
     outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
     frames: list[dict] = [{} for _ in items]
-    truth = [{"instance": it.instance, "layout": layouts[it.instance["layout"]],
-              "rng_key": f"{it.instance['id']}/r{it.repeat}"} for it in items]
+    truth = [{**world.truth(b), "rng_key": f"{it.instance['id']}/r{it.repeat}"} for b, it in enumerate(items)]
     serve = Reasoners(reasoner, frames, truth, {it.key: b for b, it in enumerate(items)})
-    paths = [[np.array(it.instance["start"][:2])] for it in items]
-    start = np.array([it.instance["start"] for it in items])
     active = np.ones(B, bool)
     declared = np.zeros(B, bool)
     prev_query: list[str | None] = [None] * B
     encode_cache: dict[str, dict] = {}
-    max_seconds = min(config.max_seconds, suite.get("max_sim_seconds", config.max_seconds))
-    max_decisions = min(config.max_decisions, suite.get("max_decisions", config.max_decisions))
-    dt = C.TICK_S * C.TICKS_PER_DECISION
+    max_seconds = min(config.max_seconds, world.max_seconds)
+    max_decisions = min(config.max_decisions, world.max_decisions)
+    dt = world.dt
 
     def fail(b, status, reason):
         active[b] = False
@@ -134,22 +131,15 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
                 state[it.key] = r.state
             else:
                 fail(b, "failed", f"harness reset failed: {r.error}")
-        feedback = [{"stopped": False, "last_action": "", "actions": []} for _ in items]
-        pose = start.copy()
-        seg, depth, gid = (np.asarray(x) for x in jax.device_get(carry[2]))
         for R in range(max_decisions):
             t = R * dt
-            rgb = env.rgb(gid, depth)
             live = np.flatnonzero(active)
-            for b in live:
-                frames[b][R] = FrameView(R, t, pose[b].copy(), seg[b], rgb[b], depth[b])
+            views = world.views(R, t, live)
             steps = []
             for b in live:
+                frames[b][R] = views[b]
                 it = items[b]
-                odo = _odometry(start[b], pose[b])
-                obs = Observation(R, t, Frame(R, t, rgb[b], depth[b], seg[b]), feedback[b],
-                                  {"odometry": odo, "speed": 0.0})
-                steps.append((it.key, it.digest, state[it.key], obs))
+                steps.append((it.key, it.digest, state[it.key], world.observation(b, views[b])))
             results = pool.step(steps, serve) if steps else {}
             queries, refresh, new_query, n_frames = [], np.zeros(B, bool), np.zeros(B, bool), np.ones(B, np.int32)
             for b, it in enumerate(items):
@@ -163,7 +153,7 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
                         state[it.key] = r.state
                         h = r.handoff
                         if evidence is not None:
-                            evidence.decision(b, R, t, pose[b], rgb[b], h)
+                            evidence.decision(b, R, t, world.pose_record(b), views[b].rgb, h)
                         if h["stop"]:
                             declared[b] = True
                             active[b] = False
@@ -180,20 +170,14 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
             query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
             ctx = Context(refresh=refresh, new_query=new_query, n_frames=n_frames)
             was_active = active.copy()
-            carry, bd = segment.run(carry, query, ctx, was_active)
-            seg, depth, gid = bd.segmentation, bd.depth, bd.gid
-            stopped = np.asarray(jax.device_get(carry[1].stopped))
+            carry, finite, records = world.run(carry, query, ctx, was_active)
             for b in np.flatnonzero(was_active):
-                if not bd.finite[b]:
+                if not finite[b]:
                     fail(b, "failed", f"physics: non-finite state in the segment after R_{R} "
                                       f"(t={t:.1f}-{t + dt:.1f} s)")
                     continue
-                names = [ACTIONS[a] for a in bd.actions[:, b]]
-                feedback[b] = {"stopped": bool(stopped[b]), "last_action": names[-1], "actions": names}
-                paths[b].extend(bd.poses[:, b, :2])
-                pose[b] = bd.poses[-1, b]
                 if evidence is not None:
-                    evidence.segment(b, R, names, bd.poses[:, b])
+                    evidence.segment(b, R, *records[b])
                 outcomes[b].sim_seconds = t + dt
                 if t + dt >= max_seconds - 1e-9:
                     fail(b, "timeout", f"time limit of {max_seconds:.0f} sim-seconds reached")
@@ -203,24 +187,13 @@ def run_batch(items: list[Item], suite: dict, env_config: EnvConfig, executor, r
             fail(b, "timeout", f"decision limit of {max_decisions} reached")
     finally:
         pool.close()
-        env.close()
+        world.close()
     for b, it in enumerate(items):
         o = outcomes[b]
-        path = np.array(paths[b])
-        if o.status != "failed":
-            o.metrics = episode_metrics(it.instance, path, bool(declared[b]))
-        o.goals_reached = goal_progress(it.instance, path)
+        o.metrics, o.goals_reached, path = world.outcome(b, bool(declared[b]), o.status == "failed")
         if evidence is not None:
             evidence.outcome(b, o.to_json(), path)
     return outcomes
-
-
-def _odometry(start, pose):
-    """Pose relative to the start, in the start frame: what the robot's odometry reports."""
-    dx, dy = pose[0] - start[0], pose[1] - start[1]
-    c, s = math.cos(-start[2]), math.sin(-start[2])
-    yaw = (pose[2] - start[2] + math.pi) % (2 * math.pi) - math.pi
-    return [float(c * dx - s * dy), float(s * dx + c * dy), float(yaw)]
 
 
 def hash_seed(instance_id: str, repeat: int) -> int:

@@ -31,7 +31,7 @@ class HarnessConfig:
 
 @dataclass(frozen=True)
 class ExecutorConfig:
-    name: str = "navila-procedural"
+    name: str = ""  # "" = the suite's default (adahvla_jax.registry.default_executor)
     noise: float = 0.04
 
 
@@ -60,8 +60,12 @@ def harness_options(ablate) -> dict:
     return opts
 
 
-def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None):
+def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None, suite: str = "navila-lh"):
     if cfg.reasoner == "grounded":
+        from adahvla_jax.registry import is_arm_suite
+        if is_arm_suite(suite):
+            from harness.reasoners.grounded_arm import GroundedArmReasoner
+            return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
         from harness.reasoners.grounded import GroundedReasoner
         return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
     if cfg.reasoner == "openai":
@@ -75,10 +79,10 @@ def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None):
 def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show_progress: bool = True) -> dict:
     """Evaluate cfg.harness.harness on cfg.split; writes results.json, evidence/ and a plot to out."""
     from adahvla_jax import registry
-    path = registry.resolve_harness(cfg.harness.harness)
+    path = registry.resolve_harness(cfg.harness.harness, cfg.env.suite)
     results = evaluate_candidates(cfg, {cfg.harness.harness: path}, {cfg.harness.harness: out},
                                   api_key=api_key, show_progress=show_progress)[cfg.harness.harness]
-    if out and cfg.process == 0:
+    if out and cfg.process == 0 and not registry.is_arm_suite(cfg.env.suite):
         try:
             from adahvla_jax.plots import plot_trajectories
             suite = registry.load_suite(cfg.env.suite)
@@ -117,12 +121,12 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
                 names.append(name)
     if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
         items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
-    executor = registry.make_executor(cfg.executor.name, **_executor_kwargs(cfg))
-    reasoner = reasoner or make_reasoner(cfg.harness, cfg.rollout.seed, api_key)
+    executor = registry.make_executor(executor_name(cfg), **_executor_kwargs(cfg))
+    reasoner = reasoner or make_reasoner(cfg.harness, cfg.rollout.seed, api_key, cfg.env.suite)
     dirs = [outs.get(n) for n in names]
     evidence = EvidenceLog(dirs, items) if all(dirs) else None
     label = next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates"
-    bar = tqdm(total=min(cfg.rollout.max_decisions, suite["max_decisions"]), unit="boundary", mininterval=2.0,
+    bar = tqdm(total=min(cfg.rollout.max_decisions, max_decisions(suite)), unit="boundary", mininterval=2.0,
                desc=f"{label} x {len(items)}", disable=not show_progress, file=sys.stderr)
 
     def progress(R, n_active):
@@ -171,11 +175,31 @@ def _merge_processes(cfg: EvalConfig, outs: dict, out: dict, suite: dict) -> dic
     return out
 
 
+def max_decisions(suite: dict) -> int:
+    if "max_decisions" in suite:
+        return suite["max_decisions"]
+    from envs_mjx.panda import constants as C
+    return suite["max_steps"] // C.DECISION_STEPS
+
+
+def executor_name(cfg: EvalConfig) -> str:
+    from adahvla_jax.registry import default_executor
+    return cfg.executor.name or default_executor(cfg.env.suite)
+
+
 def _executor_kwargs(cfg: EvalConfig) -> dict:
-    if cfg.executor.name != "navila-procedural":
-        return {}
-    from executors.navila_procedural import NavilaConfig
-    return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
+    """The built-in stand-ins see the world's camera: give them its resolution."""
+    name = executor_name(cfg)
+    if name == "navila-procedural":
+        from executors.navila_procedural import NavilaConfig
+        return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
+    if name.startswith("arena-procedural-"):
+        from dataclasses import replace
+        from executors.arena_procedural import LEVELS
+        level = name.removeprefix("arena-procedural-")
+        if level in LEVELS:
+            return {"config": replace(LEVELS[level], width=cfg.env.width, height=cfg.env.height)}
+    return {}
 
 
 def jsonable(x):
@@ -184,6 +208,16 @@ def jsonable(x):
     if isinstance(x, (list, tuple)):
         return [jsonable(v) for v in x]
     return x
+
+
+def parse_camera(text: str, suite: str) -> tuple[int, int]:
+    from adahvla_jax.registry import is_arm_suite
+    text = text or ("32x24" if is_arm_suite(suite) else "40x30")
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise SystemExit(f"--camera must look like 40x30, got {text!r}")
+    return w, h
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -204,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "still; throughput only) or a path to a trained policy .msgpack")
     ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None,
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
-    ap.add_argument("--executor", default="navila-procedural", help="registered executor name or module:attr")
+    ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: "
+                    "navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
     ap.add_argument("--reasoner", choices=("grounded", "openai"), default="grounded")
     ap.add_argument("--reasoner-error", type=float, default=0.2,
                     help="error rate of the offline grounded reasoner")
@@ -213,7 +248,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
     ap.add_argument("--max-decisions", type=int, default=128, help="cap on decisions per episode")
-    ap.add_argument("--camera", default="40x30", help="camera resolution WxH")
+    ap.add_argument("--camera", default="", help="camera resolution WxH (default: 40x30 navigation, "
+                    "32x24 table top)")
     ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
     ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
     ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
@@ -233,10 +269,7 @@ def main(argv=None) -> int:
     from adahvla_jax.engine import RolloutConfig
     from envs_mjx.go2.nav_env import EnvConfig
     from envs_mjx.physics import default_backend
-    try:
-        w, h = (int(v) for v in args.camera.lower().split("x"))
-    except ValueError:
-        raise SystemExit(f"--camera must look like 40x30, got {args.camera!r}")
+    w, h = parse_camera(args.camera, args.suite)
     cfg = EvalConfig(
         env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
                       width=w, height=h, locomotion=args.locomotion),

@@ -13,10 +13,19 @@ from typing import Any
 
 _REVISIONS = Path(__file__).resolve().parent.parent / "harness" / "revisions"
 
-SUITES: dict[str, str] = {"navila-lh": "envs_mjx.go2.suite:load"}
-EXECUTORS: dict[str, str] = {"navila-procedural": "executors.navila_procedural:NavilaProcedural"}
+SUITES: dict[str, str] = {"navila-lh": "envs_mjx.go2.suite:load",
+                          "arena-lh-l1": "envs_mjx.panda.suite:load_l1",
+                          "arena-lh-l2": "envs_mjx.panda.suite:load_l2"}
+EXECUTORS: dict[str, str] = {"navila-procedural": "executors.navila_procedural:NavilaProcedural",
+                             "arena-procedural-high": "executors.arena_procedural:high",
+                             "arena-procedural-mid": "executors.arena_procedural:mid",
+                             "arena-procedural-low": "executors.arena_procedural:low"}
+# Built-in harnesses per world: the suite's name prefix picks the table.
 HARNESSES: dict[str, Path] = {"initial": _REVISIONS / "initial_nav.py",
                               "single-vla": _REVISIONS / "single_vla.py"}
+ARM_HARNESSES: dict[str, Path] = {"initial": _REVISIONS / "initial_arm.py",
+                                  "single-vla": _REVISIONS / "single_vla.py"}
+DEFAULT_EXECUTOR = {"navila-lh": "navila-procedural", "arena-lh": "arena-procedural-high"}
 REASONERS = ("grounded", "openai")
 
 
@@ -60,13 +69,22 @@ def make_executor(name: str, **kwargs) -> Any:
     raise _unknown("executor", name, EXECUTORS)
 
 
-def resolve_harness(name_or_path: str) -> Path:
-    """A built-in harness by name, or a harness revision file by path."""
-    if name_or_path in HARNESSES:
-        return HARNESSES[name_or_path]
+def is_arm_suite(suite_name: str) -> bool:
+    return suite_name.startswith("arena-lh")
+
+
+def default_executor(suite_name: str) -> str:
+    return DEFAULT_EXECUTOR["arena-lh" if is_arm_suite(suite_name) else "navila-lh"]
+
+
+def resolve_harness(name_or_path: str, suite_name: str = "navila-lh") -> Path:
+    """A built-in harness by name (the suite's world's), or a harness revision file by path."""
+    table = ARM_HARNESSES if is_arm_suite(suite_name) else HARNESSES
+    if name_or_path in table:
+        return table[name_or_path]
     p = Path(name_or_path)
     if p.suffix == ".py":
         if not p.exists():
             raise FileNotFoundError(f"harness file {p} does not exist")
         return p.resolve()
-    raise _unknown("harness (or a path to a .py harness revision)", name_or_path, HARNESSES)
+    raise _unknown("harness (or a path to a .py harness revision)", name_or_path, table)

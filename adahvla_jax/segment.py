@@ -42,7 +42,8 @@ TRACES = {"count": 0}  # incremented only while JAX traces a segment program
 _PROGRAMS: dict = {}
 
 
-def _first_tick_only(ctx: Context, t) -> Context:
+def first_tick_only(ctx: Context, t) -> Context:
+    """The context's one-off flags (refresh, new query) hold for the segment's first tick only."""
     return Context(refresh=ctx.refresh & (t == 0), new_query=ctx.new_query & (t == 0), n_frames=ctx.n_frames)
 
 
@@ -60,7 +61,7 @@ def _mjx_program(env, executor, loco):
 
         def tick(carry, t):
             data, es, seg, depth = carry
-            es, action = executor.act(es, Frames(seg, depth), query, _first_tick_only(ctx, t), t)
+            es, action = executor.act(es, Frames(seg, depth), query, first_tick_only(ctx, t), t)
             cmd = command(action) * active[:, None]
 
             def control(d, _):
@@ -97,22 +98,21 @@ def _c_program(env, executor, loco):
     return jax.jit(act), jax.jit(ctrl)
 
 
-def _cached(build, env, executor, loco):
-    key = _program_key(env, executor, loco)
+def cached(build, keyfn, env, executor, loco):
+    key = keyfn(env, executor, loco)
     if key not in _PROGRAMS:
         _PROGRAMS[key] = build(env, executor, loco)
     return _PROGRAMS[key]
 
 
-class MjxSegment:
-    """On several local devices the batch is sharded over them (adahvla_jax.sharding)."""
+class MjxPlacement:
+    """Where an MJX segment's arrays live: on several local devices the batch is sharded over
+    them (adahvla_jax.sharding), else everything is committed to the one device."""
 
-    def __init__(self, env, executor, loco):
-        self.env, self.executor = env, executor
-        self._run, self._frame, self._init = _cached(_mjx_program, env, executor, loco)
-        self.mesh = local_mesh(env.batch)
-        self.model = self._place(env.physics.model, env.physics.model_axes)
-        self.seg_table = self._place(jnp.asarray(env.seg_table, jnp.int16))
+    def place_model(self):
+        self.mesh = local_mesh(self.env.batch)
+        self.model = self._place(self.env.physics.model, self.env.physics.model_axes)
+        self.seg_table = self._place(jnp.asarray(self.env.seg_table, jnp.int16))
 
     def _place(self, tree, axes=None):
         if self.mesh is None:
@@ -123,6 +123,13 @@ class MjxSegment:
         if self.mesh is None:  # committed like the outputs, so the second call reuses the first's program
             return jax.device_put(tree, jax.local_devices()[0])
         return shard(tree, self.mesh, self.env.batch)
+
+
+class MjxSegment(MjxPlacement):
+    def __init__(self, env, executor, loco):
+        self.env, self.executor = env, executor
+        self._run, self._frame, self._init = cached(_mjx_program, _program_key, env, executor, loco)
+        self.place_model()
 
     def init(self, seed):
         data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
@@ -143,7 +150,7 @@ class MjxSegment:
 class CSegment:
     def __init__(self, env, executor, loco):
         self.env, self.executor, self.loco = env, executor, loco
-        self._act, self._ctrl = _cached(_c_program, env, executor, loco)
+        self._act, self._ctrl = cached(_c_program, _program_key, env, executor, loco)
 
     def init(self, seed):
         state = self.env.init()
@@ -154,7 +161,7 @@ class CSegment:
         state, es, (seg, depth, gid) = carry
         actions, poses = [], []
         for t in range(C.TICKS_PER_DECISION):
-            es, action = self._act(es, seg, depth, query, _first_tick_only(ctx, t))
+            es, action = self._act(es, seg, depth, query, first_tick_only(ctx, t))
             cmd = np.asarray(command(action)) * active[:, None]
             if getattr(self.loco, "open_loop", False):  # ctrl depends on the command only: one call a tick
                 u = np.asarray(self._ctrl(cmd, phys.qpos(state), phys.qvel(state)))

@@ -44,6 +44,8 @@ def build_parser():
     ap.add_argument("--max-tokens-total", type=int, default=2_000_000, help="spend cap for --agents llm")
     ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
     ap.add_argument("--harness", default="initial", help="candidate 0")
+    ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
+                    "suite's: navila-procedural, arena-procedural-high)")
     ap.add_argument("--body", choices=("base", "go2"), default="base")
     ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None)
     ap.add_argument("--reasoner-error", type=float, default=0.2)
@@ -66,8 +68,11 @@ def _configs(args):
     acfg = AdaptConfig(budget=args.budget, width=args.width, depth=args.depth, repeats=args.repeats,
                        graph=not args.no_graph, select=args.select, shared_context=args.shared_context,
                        single_agent=args.single_agent, merge_evidence_hypotheses=args.merge_evidence_hypotheses)
-    ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend()),
-                      executor=ExecutorConfig(), harness=HarnessConfig(reasoner_error=args.reasoner_error),
+    from adahvla_jax.evaluate import parse_camera
+    w, h = parse_camera("", args.suite)
+    ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
+                                    width=w, height=h),
+                      executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(reasoner_error=args.reasoner_error),
                       rollout=RolloutConfig(seed=args.seed))
     return acfg, ecfg
 
@@ -85,12 +90,12 @@ def run(args) -> dict:
                                                           for k, v in vars(args).items()},
                                                  "adapt": asdict(acfg), "eval": jsonable(asdict(ecfg))}, indent=1))
     memory = AdaptationMemory(args.memory or out / "memory")
-    initial = registry.resolve_harness(args.harness)
+    initial = registry.resolve_harness(args.harness, args.suite)
     selected = []
     for k in range(args.restarts):
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
-        reasoner = make_reasoner(rcfg.harness, seed, None)
+        reasoner = make_reasoner(rcfg.harness, seed, None, args.suite)
         agents = _agents(args, acfg, reasoner)
         rdir = out / f"restart_{k}"
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)

@@ -18,6 +18,7 @@ import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+from adahvla_jax.evaluate import executor_name
 from adapt.assess import compare
 from adapt.graph import RevisionGraph
 from adapt.memory import AdaptationMemory
@@ -130,7 +131,7 @@ class Restart:
                              "revision": n["revision"], "hypothesis": n["hypothesis"]["hypothesis"],
                              "change": n["edits"], "verdict": v, "targeted_effect": cmp["targeted_effect"],
                              "overall_effect": cmp["overall_effect"],
-                             "conditions": {"body": self.eval_cfg.env.body, "executor": self.eval_cfg.executor.name},
+                             "conditions": {"body": self.eval_cfg.env.body, "executor": executor_name(self.eval_cfg)},
                              "evidence": str(self.adapt_dir(n) / "evidence")
                              if not self.acfg.merge_evidence_hypotheses else ""})
             self.log(f"  c{n['index']:02d} ({n['revision']}): SR {n['adapt']['success_rate']:.2f}, "

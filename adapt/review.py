@@ -23,15 +23,14 @@ def review(path: Path, eval_cfg) -> tuple[bool, str]:
         return False, "interface broken: no API_VERSION"
     from adahvla_jax import registry
     from adahvla_jax.engine import Item, run_batch
-    from adahvla_jax.evaluate import _executor_kwargs
-    from harness.reasoners.grounded import GroundedReasoner
+    from adahvla_jax.evaluate import HarnessConfig, _executor_kwargs, executor_name, make_reasoner
     from harness.sandbox import revision_digest
     suite = registry.load_suite(eval_cfg.env.suite)
     inst = next(i for i in suite["instances"] if i["id"] == suite["splits"]["adapt"][0])
     digest = revision_digest(source)
-    ex = registry.make_executor(eval_cfg.executor.name, **_executor_kwargs(eval_cfg))
+    ex = registry.make_executor(executor_name(eval_cfg), **_executor_kwargs(eval_cfg))
     out = run_batch([Item(f"smoke/{digest[:12]}", digest, inst, 0)], suite, eval_cfg.env, ex,
-                    {digest: str(path)}, GroundedReasoner(0.0),
+                    {digest: str(path)}, make_reasoner(HarnessConfig(reasoner_error=0.0), 0, None, eval_cfg.env.suite),
                     replace(eval_cfg.rollout, max_decisions=3, decision_timeout_s=5.0))
     if out[0].status == "failed":
         return False, f"smoke rollout failed: {out[0].reason}"

@@ -31,7 +31,7 @@ def ceiling_call(setup: Setup, state: np.ndarray, nstep: int) -> float:
 
 def timed_segment(seg, carry, query, ctx, active):
     """A copy of CSegment.run with a clock around each piece (seconds per piece)."""
-    from adahvla_jax.segment import _first_tick_only
+    from adahvla_jax.segment import first_tick_only
     env, phys = seg.env, seg.env.physics
     T = dict.fromkeys(("executor", "command", "locomotion", "physics", "sensors", "host_other"), 0.0)
     state, es, (sg, depth, gid) = carry
@@ -39,7 +39,7 @@ def timed_segment(seg, carry, query, ctx, active):
     t0 = now()
     for t in range(C.TICKS_PER_DECISION):
         a = now()
-        es, action = seg._act(es, sg, depth, query, _first_tick_only(ctx, t))
+        es, action = seg._act(es, sg, depth, query, first_tick_only(ctx, t))
         action = np.asarray(action)  # waits for the jitted act
         b = now()
         cmd = np.asarray(command(action)) * active[:, None]

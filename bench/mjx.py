@@ -47,13 +47,13 @@ def physics_program(setup: Setup):
 
 def executor_program(setup: Setup):
     env, executor, loco = setup.env, setup.executor, setup.loco
-    from adahvla_jax.segment import _first_tick_only
+    from adahvla_jax.segment import first_tick_only
 
     def run(es, segs, depths, query, ctx, active, qpos, qvel):
         def tick(carry, x):
             es, qpos = carry
             t, sg, dp = x
-            es, action = executor.act(es, Frames(sg, dp), query, _first_tick_only(ctx, t), t)
+            es, action = executor.act(es, Frames(sg, dp), query, first_tick_only(ctx, t), t)
             cmd = command(action) * active[:, None]
 
             def control(q, _):

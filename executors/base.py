@@ -37,10 +37,12 @@ def command(action):
 
 @struct.dataclass
 class Frames:
-    """What the camera gives the executor at one tick. seg/depth: [B, H, W]."""
+    """What the executor is given at one tick. seg/depth: [B, H, W]; proprio: the arm's joint
+    positions [B, n] (manipulation; None for navigation, whose executor sees only its camera)."""
 
     segmentation: jnp.ndarray
     depth: jnp.ndarray
+    proprio: jnp.ndarray | None = None
 
 
 @struct.dataclass

@@ -14,6 +14,10 @@ import math
 TIMESTEP = 0.005
 CONTROL_DT = 0.05
 MAX_STEPS = 600
+# Decision boundaries every DECISION_STEPS control steps (1 s, so at most 30 decisions); the
+# agent-view frame the executor sees is refreshed every TICK_STEPS control steps (4 Hz).
+DECISION_STEPS = 20
+TICK_STEPS = 5
 
 # Object slots: (slot name, geom type). Box sizes are fixed per slot (MJX turns boxes into convex
 # meshes at put_model time, freezing their size); sphere/capsule sizes are per instance.

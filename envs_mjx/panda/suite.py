@@ -267,6 +267,14 @@ def load(name: str, path: str | None = None) -> dict:
     return data
 
 
+def load_l1() -> dict:
+    return load("arena-lh-l1")
+
+
+def load_l2() -> dict:
+    return load("arena-lh-l2")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--write", action="store_true", help="regenerate the data files")

@@ -35,7 +35,7 @@ class FrameView:
 
     request_id: int
     time: float
-    pose: np.ndarray  # x, y, yaw
+    pose: np.ndarray  # the robot's state: navigation x, y, yaw; table top: qpos
     segmentation: np.ndarray
     rgb: np.ndarray
     depth: np.ndarray

@@ -1,0 +1,156 @@
+"""Everything between two decision boundaries of the Panda world, for the whole batch.
+
+A segment is DECISION_STEPS control steps (20 Hz) in ticks of TICK_STEPS: at each tick the
+agent-view camera is cast; at each control step the executor reads the tick's frame and the
+arm's joint positions and emits a 7-D action, ``executors.arm.ArmIK`` turns it into joint
+targets, and physics holds them for ``nsub`` steps.
+
+- ``mjx``: the whole segment is one jitted ``lax.scan`` (ticks) of ``lax.scan`` (control steps).
+- ``mujoco``: one jitted executor + IK call per control step around the C engine's threads.
+
+Programs are cached like the navigation segment's (adahvla_jax.segment): another batch of
+instances or another harness revision never recompiles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from adahvla_jax.segment import TRACES, MjxPlacement, cached, first_tick_only
+from envs_mjx.panda import constants as C
+from executors.base import Frames
+
+TICKS = C.DECISION_STEPS // C.TICK_STEPS
+PROPRIO = 9  # 7 arm joints, 2 finger slides (the first qpos entries)
+
+
+@dataclass
+class ArmBoundary:
+    """Host copy at a boundary: the running skill per tick [T, B], end effector (x, y, z, finger
+    gap) after each tick [T, B, 4], the boundary frame, qpos [B, nq], executor flags, finite [B]."""
+
+    skills: np.ndarray
+    poses: np.ndarray
+    segmentation: np.ndarray
+    depth: np.ndarray
+    gid: np.ndarray
+    qpos: np.ndarray
+    stopped: np.ndarray
+    failed: np.ndarray
+    finite: np.ndarray
+
+
+def _key(env, executor, ik):
+    c = env.config
+    return ("arm", c.backend, c.camera, c.width, c.height, env.batch, env.nsub, executor.name,
+            getattr(executor, "config", None), ik.name)
+
+
+def _ee(qpos):
+    from executors import arm
+    pos, _ = arm.ee_pose(qpos[:, :PROPRIO])
+    return jnp.concatenate([pos, arm.finger_width(qpos)[:, None]], -1)
+
+
+def _mjx_program(env, executor, ik):
+    physics = env.physics
+
+    def segment(model, seg_table, data, es, frame, query, ctx, active):
+        TRACES["count"] += 1
+
+        def tick(carry, k):
+            data, es, seg, depth = carry
+
+            def control(c, j):
+                d, es = c
+                es, action = executor.act(es, Frames(seg, depth, d.qpos[:, :PROPRIO]), query,
+                                          first_tick_only(ctx, k * C.TICK_STEPS + j), k)
+                u = ik.ctrl(action, d.qpos, d.qvel)
+                # finished instances step on (cheaper than masking): the host keeps their state
+                # from the boundary at which they finished
+                return (physics.step(model, d, u, env.nsub), es), None
+            (data, es), _ = jax.lax.scan(control, (data, es), jnp.arange(C.TICK_STEPS))
+            seg, depth, gid = env.frames_jax(model, data, seg_table)
+            return (data, es, seg, depth), (es.skill.skill, _ee(data.qpos), gid)
+
+        seg0, depth0, _ = frame
+        (data, es, seg, depth), (sk, poses, gids) = jax.lax.scan(tick, (data, es, seg0, depth0), jnp.arange(TICKS))
+        finite = jnp.isfinite(data.qpos).all(axis=1) & jnp.isfinite(data.qvel).all(axis=1)
+        return data, es, (seg, depth, gids[-1]), sk, poses, finite
+
+    def frame(model, seg_table, data):
+        TRACES["count"] += 1
+        return env.frames_jax(model, data, seg_table)
+
+    def init(model, qpos):
+        TRACES["count"] += 1
+        return physics.init(model, qpos)
+    return jax.jit(segment, donate_argnums=(2, 3)), jax.jit(frame), jax.jit(init)
+
+
+def _c_program(env, executor, ik):
+    def control(es, seg, depth, qpos, qvel, query, ctx):
+        TRACES["count"] += 1
+        es, action = executor.act(es, Frames(seg, depth, qpos[:, :PROPRIO]), query, ctx)
+        return es, ik.ctrl(action, qpos, qvel)
+
+    def ee(qpos):
+        TRACES["count"] += 1
+        return _ee(qpos)
+    return jax.jit(control), jax.jit(ee)
+
+
+class MjxArmSegment(MjxPlacement):
+    def __init__(self, env, executor, ik):
+        self.env, self.executor = env, executor
+        self._run, self._frame, self._init = cached(_mjx_program, _key, env, executor, ik)
+        self.place_model()
+
+    def init(self, seed):
+        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
+        es = self._shard(self.executor.init(self.env.batch, seed))
+        return data, es, self._frame(self.model, self.seg_table, data)
+
+    def run(self, carry, query, ctx, active):
+        data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
+        data, es, frame, sk, poses, finite = self._run(self.model, self.seg_table, data, es, frame, query, ctx, active)
+        sk, poses, (seg, depth, gid), qpos, stopped, failed, finite = jax.device_get(
+            (sk, poses, frame, data.qpos, es.stopped, es.failed, finite))
+        return (data, es, frame), ArmBoundary(*(np.asarray(x) for x in (sk, poses, seg, depth, gid, qpos, stopped,
+                                                                         failed, finite)))
+
+
+class CArmSegment:
+    def __init__(self, env, executor, ik):
+        self.env, self.executor = env, executor
+        self._control, self._ee = cached(_c_program, _key, env, executor, ik)
+
+    def init(self, seed):
+        state = self.env.init()
+        return state, self.executor.init(self.env.batch, seed), self.env.frames_host(state)
+
+    def run(self, carry, query, ctx, active):
+        env, phys = self.env, self.env.physics
+        state, es, (seg, depth, gid) = carry
+        skills, poses = [], []
+        for k in range(TICKS):
+            for j in range(C.TICK_STEPS):
+                es, u = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
+                                      first_tick_only(ctx, k * C.TICK_STEPS + j))
+                state = phys.step(state, np.asarray(u), env.nsub, active)
+            seg, depth, gid = env.frames_host(state, active)
+            skills.append(np.asarray(es.skill.skill))
+            poses.append(np.asarray(self._ee(phys.qpos(state))))
+        qpos = np.array(phys.qpos(state))
+        finite = np.isfinite(state).all(axis=1)
+        stopped, failed = (np.asarray(x) for x in jax.device_get((es.stopped, es.failed)))
+        return (state, es, (seg, depth, gid)), ArmBoundary(np.stack(skills), np.stack(poses), seg, depth, gid,
+                                                           qpos, stopped, failed, finite)
+
+
+def make_arm_segment(env, executor, ik):
+    return MjxArmSegment(env, executor, ik) if env.config.backend == "mjx" else CArmSegment(env, executor, ik)
