@@ -261,7 +261,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from adahvla_jax.jax_setup import prepare_jax
+    from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
     from adahvla_jax.sharding import initialize_distributed
     process, processes = initialize_distributed(args.coordinator, args.num_processes, args.process_id)

@@ -178,7 +178,7 @@ def main(argv=None) -> int:
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else
                     (None if v == "None" else v))
-    from adahvla_jax.jax_setup import prepare_jax
+    from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
     try:
         top = run(args)

@@ -20,7 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 
 
-from adahvla_jax.jax_setup import prepare_jax  # noqa: E402,F401 - re-exported for bench modules
+from envs_mjx.jax_setup import prepare_jax  # noqa: E402,F401 - re-exported for bench modules
 
 
 def now() -> float:

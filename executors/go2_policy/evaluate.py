@@ -243,8 +243,8 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=100, help="mujoco: episodes per CPhysics batch (memory)")
     ap.add_argument("--out", type=Path, default=Path("runs/go2_eval"))
     args = ap.parse_args(argv)
-    from executors.go2_policy.train import set_cpu_xla_flags
-    set_cpu_xla_flags()
+    from envs_mjx.jax_setup import prepare_jax
+    prepare_jax()
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):

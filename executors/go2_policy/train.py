@@ -51,18 +51,6 @@ SMOKE = PPOConfig(num_timesteps=320, num_evals=3, num_envs=8, batch_size=8, num_
                   policy_hidden=(16, 16), value_hidden=(16, 16))
 
 
-def set_cpu_xla_flags() -> None:
-    """MJX on a CPU needs --xla_cpu_use_fusion_emitters=false (deep kinematic chains), set before
-    JAX starts. jaxlib 0.11 no longer knows the flag and aborts on it, so only older ones get it."""
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        major, minor = (int(x) for x in version("jaxlib").split(".")[:2])
-    except (PackageNotFoundError, ValueError):
-        return
-    if (major, minor) < (0, 11) and "XLA_FLAGS" not in os.environ:
-        os.environ["XLA_FLAGS"] = "--xla_cpu_use_fusion_emitters=false"
-
-
 class TimeBudgetReached(Exception):
     pass
 
@@ -303,7 +291,8 @@ def main(argv=None) -> int:
         return 0
     if args.smoke:
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    set_cpu_xla_flags()
+    from envs_mjx.jax_setup import prepare_jax
+    prepare_jax()
     from envs_mjx.go2.joystick import JoystickConfig
     ppo_cfg = SMOKE if args.smoke else PPOConfig()
     over = {k: v for k, v in (("num_envs", args.num_envs), ("num_timesteps", args.num_timesteps),
