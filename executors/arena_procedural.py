@@ -152,9 +152,11 @@ class ArenaProcedural:
         keys = seed if getattr(seed, "ndim", 0) == 2 else jax.random.split(jax.random.PRNGKey(seed), batch)
         z = jnp.zeros(batch, jnp.int32)
         f = jnp.zeros(batch, bool)
-        return ArenaState(skills.skill_init(batch), z, f, jnp.ones(batch, bool), f, z, jnp.zeros((batch, 3)),
+        state = ArenaState(skills.skill_init(batch), z, f, jnp.ones(batch, bool), f, z, jnp.zeros((batch, 3)),
                           jnp.zeros((batch, N_CODES), bool), jnp.zeros((batch, N_CODES, 3)),
                           jnp.zeros((batch, N_CODES)), jnp.zeros((batch, N_CODES)), jnp.asarray(keys))
+        # one buffer per field: the MJX segment donates its state, and a buffer may be donated once
+        return jax.tree_util.tree_map(lambda a: jnp.array(a, dtype=a.dtype, copy=True), state)
 
     # ---- pure JAX ---------------------------------------------------------------------------
     def perceive(self, s: ArenaState, frames: Frames, refresh) -> ArenaState:

@@ -139,7 +139,7 @@ class SkillState:
 def skill_init(batch: int) -> SkillState:
     z = jnp.zeros((batch,), jnp.int32)
     return SkillState(skill=z, phase=z, t=z, anchor=jnp.zeros((batch, 3)), origin=jnp.zeros((batch, 3)),
-                      yaw=jnp.zeros((batch,)), held_half=jnp.full((batch,), 0.03), held_dz=jnp.zeros((batch,)),
+                      yaw=jnp.zeros((batch,)), held_half=jnp.full((batch,), 0.03, jnp.float32), held_dz=jnp.zeros((batch,)),
                       done=jnp.zeros((batch,), bool), failed=jnp.zeros((batch,), bool))
 
 

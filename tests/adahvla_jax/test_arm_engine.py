@@ -42,3 +42,39 @@ def test_another_revision_does_not_recompile(tmp_path):
     rev.write_text(registry.ARM_HARNESSES["initial"].read_text().replace("max_retries: int = 3", "max_retries: int = 1"))
     evaluate.evaluate_candidates(cfg, {"b": rev}, {"b": None}, show_progress=False)
     assert arm_segment.TRACES["count"] == before
+
+
+def test_mjx_segment_compiles_once_and_matches_the_c_engine():
+    """The full rollout path (camera, executor, IK, physics) on both backends: same instances,
+    same queries, two segments; MJX compiles its segment program once."""
+    import jax
+    import numpy as np
+
+    from envs_mjx.panda import suite
+    from envs_mjx.panda.batch import BatchConfig, PandaBatch
+    from executors.arena_procedural import ArenaProcedural
+    from executors.arm import ArmIK
+    from executors.base import Context
+
+    insts = [suite.load("arena-lh-l1")["instances"][0], suite.load("arena-lh-l2")["instances"][0]]
+    ex = ArenaProcedural(level="high")
+    q = {k: np.stack([ex.encode(i["instruction"])[k] for i in insts]) for k in ex.encode("x")}
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    ee = {}
+    for backend in ("mujoco", "mjx"):
+        env = PandaBatch(BatchConfig(backend=backend), insts)
+        seg = arm_segment.make_arm_segment(env, ex, ArmIK())
+        carry = seg.init(keys)
+        traces, poses = [], []
+        for r in range(2):
+            ctx = Context(np.full(2, r == 0), np.full(2, r == 0), np.full(2, 4, np.int32))
+            carry, bd = seg.run(carry, q, ctx, np.ones(2, bool))
+            traces.append(arm_segment.TRACES["count"])
+            poses.append(bd.poses)
+        env.close()
+        assert traces[0] == traces[1], f"{backend}: the second segment recompiled"
+        ee[backend] = np.concatenate(poses)
+    moved = np.linalg.norm(ee["mujoco"][-1, :, :3] - ee["mujoco"][0, :, :3], axis=-1)
+    assert (moved > 0.05).all(), moved  # both arms are on their way
+    err = np.abs(ee["mjx"] - ee["mujoco"]).max()
+    assert err < 5e-3, f"end effector differs by {err:.4f} m between backends after 2 s"
