@@ -12,6 +12,9 @@ Why the structure looks like this:
   front and its handle; environment parts never meet each other or the robot's links.
   Menagerie's collision meshes are contype 0 anyway; they are dropped so the camera may see the
   robot's primitive geoms (group 3) without casting rays at meshes.
+- Objects have condim 6 (torsional and rolling friction): with condim 3 a released sphere or a
+  capsule on its side keeps rolling, off plates and block tops (the oracle expert's L1 success
+  went from 56 % to 90 % with it).
 - Per-instance data is confined to LAYOUT_FIELDS: container poses are body_pos of static bodies,
   fruit sizes are sphere/capsule geom_size (box sizes would be frozen into MJX's convex meshes),
   colours are geom_rgba; object poses and the drawer's slide are initial qpos.
@@ -142,7 +145,7 @@ def _objects(wb):
         size = [C.BLOCK_HALF] * 3 if kind == "box" else ([0.03, 0, 0] if kind == "sphere" else [0.02, 0.03, 0])
         body.add_geom(name=slot, type=_TYPES[kind], size=size, rgba=[1, 1, 1, 1], mass=C.OBJECT_MASS,
                       contype=C.BIT_OBJECT, conaffinity=C.BIT_ENV | C.BIT_OBJECT | C.BIT_GRIPPER,
-                      condim=3, friction=[1.0, 0.03, 0.003], solref=[0.01, 1], group=1)
+                      condim=6, friction=[1.0, 0.03, 0.003], solref=[0.01, 1], group=1)
 
 
 @lru_cache(maxsize=None)
