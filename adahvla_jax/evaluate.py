@@ -212,7 +212,7 @@ def jsonable(x):
 
 def parse_camera(text: str, suite: str) -> tuple[int, int]:
     from adahvla_jax.registry import is_arm_suite
-    text = text or ("32x24" if is_arm_suite(suite) else "40x30")
+    text = text or ("64x48" if is_arm_suite(suite) else "40x30")
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
@@ -249,7 +249,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
     ap.add_argument("--max-decisions", type=int, default=128, help="cap on decisions per episode")
     ap.add_argument("--camera", default="", help="camera resolution WxH (default: 40x30 navigation, "
-                    "32x24 table top)")
+                    "64x48 table top)")
     ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
     ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
     ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")

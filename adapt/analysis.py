@@ -32,9 +32,11 @@ def rollout_events(doc: dict) -> tuple[list[dict], str]:
             events.append({"R": r["R"], "event": "harness declared the task complete"})
     out = doc["outcome"]
     success = bool(out["metrics"].get("success"))
+    m = out["metrics"]
+    where = (f"{m['stages_done']} stages done" if "stages_done" in m
+             else f"final distance {m.get('navigation_error', float('nan')):.2f} m")
     events.append({"R": recs[-1]["R"] if recs else 0,
-                   "event": f"episode ended: {out['status']}, success={success}, "
-                            f"final distance {out['metrics'].get('navigation_error', float('nan')):.2f} m"})
+                   "event": f"episode ended: {out['status']}, success={success}, {where}"})
     if success:
         return events, ""
     if out["status"] == "failed":

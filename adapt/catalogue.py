@@ -1,9 +1,11 @@
 """The offline revision agent's catalogue: source revisions aimed at the harness's mechanisms.
 
 Each entry is a hypothesis template plus exact edits (old text -> new text, each applied exactly
-once) to the navigation harness file, and the mechanism tag the changed code logs when it acts, so
-the assessment can measure whether it triggered (u) and where. Entries address failure signatures
-the offline analysis agent detects; they compose (distinct anchors), so a lineage can stack them.
+once) to a harness file, and the mechanism tag the changed code logs when it acts, so the
+assessment can measure whether it triggered (u) and where. Entries address failure signatures the
+offline analysis agent detects; they compose (distinct anchors), so a lineage can stack them. The
+catalogue serves both initial harnesses: an entry whose anchors a source lacks is never proposed
+for it (the revision agent checks), so "arm-*" entries only meet the table-top harness.
 """
 
 from __future__ import annotations
@@ -114,7 +116,6 @@ CATALOGUE = (
                 '        mechanisms.append("context_checkpoints")\n'))),
 )
 
-BY_NAME = {r.name: r for r in CATALOGUE}
 
 
 def apply_edits(source: str, edits) -> str:
@@ -125,3 +126,75 @@ def apply_edits(source: str, edits) -> str:
             raise ValueError(f"edit {k} does not apply exactly once (found {n} times): {old[:60]!r}")
         source = source.replace(old, new)
     return source
+
+# Table-top harness (harness/revisions/initial_arm.py). "completion-needs-vla-stop" above applies
+# to it too: its completion policy has the same line.
+CATALOGUE += (
+    Revision(
+        name="arm-completion-confirm-twice",
+        signature="premature_completion",
+        mechanism="completion",
+        tag="completion_unconfirmed",
+        hypothesis="One 'complete' verdict ends the episode; while the last object is still over its "
+                   "place the reasoner can judge it done too early, and a second look one boundary "
+                   "later would catch it.",
+        expected_effect="fewer episodes declared complete with a goal predicate false",
+        indicator="'completion_unconfirmed' logged at a boundary where the parent stopped",
+        falsifier="declared-but-unsuccessful episodes stay as frequent",
+        edits=(('    check: list = field(default_factory=list)  # without a task plan: the stages completion checks\n',
+                '    check: list = field(default_factory=list)  # without a task plan: the stages completion checks\n'
+                '    completes: int = 0  # consecutive "complete" verdicts\n'),
+               ('                    evidence = verdict["evidence"]\n',
+                '                    evidence = verdict["evidence"]\n'
+                '                    s.completes = s.completes + 1 if stop else 0\n'
+                '                    if stop and s.completes < 2:\n'
+                '                        stop = False\n'
+                '                        mechanisms.append("completion_unconfirmed")\n'))),
+    Revision(
+        name="arm-progress-confirm-twice",
+        signature="lost_after_advance",
+        mechanism="progress",
+        tag="progress_unconfirmed",
+        hypothesis="A stage advances on one 'reached' verdict; a wrong verdict hands the VLA the next "
+                   "stage with the last one undone, and the retries that follow cannot fix it.",
+        expected_effect="fewer stages found undone at the end (rollbacks) and fewer retries after an advance",
+        indicator="'progress_unconfirmed' logged where the parent advanced",
+        falsifier="rollbacks and retries after advances persist",
+        edits=(('    confirm_boundaries: int = 1  # consecutive "reached" answers before a stage advances\n',
+                '    confirm_boundaries: int = 2  # consecutive "reached" answers before a stage advances\n'),
+               ('    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n',
+                '    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n'
+                '    if status["reached"] and s.confirmations < p.confirm_boundaries:\n'
+                '        mechanisms.append("progress_unconfirmed")\n'))),
+    Revision(
+        name="arm-retry-keeps-memory",
+        signature="recover_thrash",
+        mechanism="context",
+        tag="retry_keep_memory",
+        hypothesis="Every retry clears the VLA's visual memory; with the arm over the object the camera "
+                   "cannot see it, so the VLA spends the retry looking for what it already knew.",
+        expected_effect="retries start their skill sooner; fewer timeouts with many retries",
+        indicator="'retry_keep_memory' logged at each retry",
+        falsifier="retry counts and timeouts unchanged, or retries now aim at stale places",
+        edits=(('            refresh = True  # a retry must not act on where things were before the failure\n',
+                '            refresh = False  # keep what the VLA saw: the arm may hide the object now\n'
+                '            mechanisms.append("retry_keep_memory")\n'),)),
+    Revision(
+        name="arm-more-retries",
+        signature="recover_thrash",
+        mechanism="recover",
+        tag="retry_extra",
+        hypothesis="After three retries a stage is given up; grasps that miss twice in a row then cost "
+                   "the whole episode.",
+        expected_effect="stages given up less often; success up where a fourth or fifth try lands",
+        indicator="'retry_extra' logged on a fourth or later retry",
+        falsifier="extra retries fail as well and only burn time",
+        edits=(('    max_retries: int = 3  # corrective retries of one stage before moving on regardless\n',
+                '    max_retries: int = 5  # corrective retries of one stage before moving on regardless\n'),
+               ('            s.mode, s.retries = "recover", s.retries + 1\n',
+                '            s.mode, s.retries = "recover", s.retries + 1\n'
+                '            if s.retries > 3:\n'
+                '                mechanisms.append("retry_extra")\n'))),
+)
+
+BY_NAME = {r.name: r for r in CATALOGUE}

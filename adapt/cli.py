@@ -119,7 +119,8 @@ def run(args) -> dict:
                "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
                "adapt_success_rate": best["adapt"]["success_rate"], "success_rate": res["success_rate"],
                "success_rate_sd": res["success_rate_sd"], "test": {k2: res[k2] for k2 in (
-                   "spl", "navigation_error", "oracle_success", "path_length", "n_rollouts", "n_failed")},
+                   *res.get("metrics", ["success", "spl", "navigation_error", "oracle_success", "path_length"])[1:],
+                   "n_rollouts", "n_failed")},
                "wall_seconds": round(time.perf_counter() - t0, 1)}
         atomic_write(rdir / "selected.json", json.dumps(doc, indent=1))
         print(f"  selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}", flush=True)

@@ -1,7 +1,7 @@
 """The learned Go2 locomotion policy as the rollout engine calls it: pure JAX, stateless.
 
 ``Go2Policy.ctrl(cmd [B, 2] (vx, yaw rate), qpos [B, 19], qvel [B, 18]) -> ctrl [B, 12]``, like
-``executors.locomotion.Go2Stance``. The observation is ``envs_mjx.go2.joystick.policy_obs`` with
+``executors.locomotion.Go2Stance``. The observation is ``envs_mjx.go2.proprio.policy_obs`` with
 vy = 0 and no noise; the network is the PPO actor's MLP (swish) with brax's observation
 normaliser folded in, and the action is the mean of the tanh-Gaussian (tanh of the location).
 It was trained without the last action in its observation, so it keeps no state.
@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from envs_mjx.go2.joystick import policy_obs
+from envs_mjx.go2.proprio import policy_obs
 
 PARAMS_DIR = Path(__file__).resolve().parent / "params"
 DEFAULT_PARAMS = PARAMS_DIR / "go2_joystick.msgpack"
