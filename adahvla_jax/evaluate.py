@@ -193,10 +193,10 @@ def _executor_kwargs(cfg: EvalConfig) -> dict:
     if name == "navila-procedural":
         from executors.navila_procedural import NavilaConfig
         return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
-    if name.startswith("arena-procedural-"):
+    if name.startswith("arena-procedural-") or name == "arena-tiny-vla":
         from dataclasses import replace
         from executors.arena_procedural import LEVELS
-        level = name.removeprefix("arena-procedural-")
+        level = name.removeprefix("arena-procedural-") if name != "arena-tiny-vla" else "high"
         if level in LEVELS:
             return {"config": replace(LEVELS[level], width=cfg.env.width, height=cfg.env.height)}
     return {}

@@ -19,7 +19,8 @@ SUITES: dict[str, str] = {"navila-lh": "envs_mjx.go2.suite:load",
 EXECUTORS: dict[str, str] = {"navila-procedural": "executors.navila_procedural:NavilaProcedural",
                              "arena-procedural-high": "executors.arena_procedural:high",
                              "arena-procedural-mid": "executors.arena_procedural:mid",
-                             "arena-procedural-low": "executors.arena_procedural:low"}
+                             "arena-procedural-low": "executors.arena_procedural:low",
+                             "arena-tiny-vla": "executors.vla.head:load"}
 # Built-in harnesses per world: the suite's name prefix picks the table.
 HARNESSES: dict[str, Path] = {"initial": _REVISIONS / "initial_nav.py",
                               "single-vla": _REVISIONS / "single_vla.py"}

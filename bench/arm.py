@@ -26,6 +26,7 @@ import numpy as np
 from bench.common import HostLoad, median, now, prepare_jax
 
 TARGET_GPU_STEPS_PER_S = 1_000_000  # the floor at B=4096 on an H100/H200
+CAMERA = (64, 48)  # the evaluator's table-top camera (adahvla_jax.evaluate.parse_camera)
 
 
 def _block(x):
@@ -50,8 +51,11 @@ def measure(backend: str, batch: int, suite_name: str, reps: int) -> dict:
     pool = suite["instances"]
     insts = [pool[b % len(pool)] for b in range(batch)]
     t0 = now()
-    env = PandaBatch(BatchConfig(backend=backend), insts)
-    ex = registry.make_executor("arena-procedural-high")
+    from dataclasses import replace
+    from executors.arena_procedural import LEVELS
+    env = PandaBatch(BatchConfig(backend=backend, width=CAMERA[0], height=CAMERA[1]), insts)
+    ex = registry.make_executor("arena-procedural-high", config=replace(LEVELS["high"], width=CAMERA[0],
+                                                                        height=CAMERA[1]))
     seg = make_arm_segment(env, ex, ArmIK())
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(0), i))(np.arange(batch, dtype=np.uint32))
     carry = seg.init(keys)

@@ -43,7 +43,7 @@ N_CODES = C.SEG_OBJECT_BASE + len(C.OBJECT_VOCAB)
 PLACE_CONTAINER, PLACE_DRAWER, PLACE_OBJECT, PLACE_TABLE = range(4)
 SK = {name: k for k, name in enumerate(skills.SKILLS)}
 DRAWER_FROM_HANDLE = 0.11 + 0.01 + 0.035  # handle bar to the drawer floor's centre, along +x
-LOOK_POS, LOOK_STEP = (0.30, 0.0, 0.45), 0.015  # where it lifts the arm to look (m), m per step
+LOOK_POS, LOOK_STEP = (0.20, 0.40, 0.50), 0.015  # where it moves the arm to look past it (m), m per step
 VIEW_BIAS = 0.5  # visible-surface centroid to object centre, in object half-heights (measured)
 
 
@@ -210,6 +210,17 @@ class ArenaProcedural:
         return target, visible, (yaw + math.pi / 2) % math.pi - math.pi / 2
 
     def act(self, s: ArenaState, frames: Frames, query: dict, ctx: Context, t=0):
+        s, action, _, _ = self.act_features(s, frames, query, ctx)
+        return s, action
+
+    def motor(self, feats, action):
+        """The action of a running skill from its features: here the scripted one. A learned head
+        (executors.vla) overrides this."""
+        return action
+
+    def act_features(self, s: ArenaState, frames: Frames, query: dict, ctx: Context):
+        """act, plus the skill features [B, F] and where a skill drove the action [B] (the
+        behaviour-cloning record of executors.vla.train)."""
         restart = ctx.new_query
         s = s.replace(op=jnp.where(restart, 0, s.op), started=s.started & ~restart,
                       stopped=s.stopped & ~restart, failed=s.failed & ~restart, wait=jnp.where(restart, 0, s.wait))
@@ -226,7 +237,10 @@ class ArenaProcedural:
         lost = waiting & (wait >= self.config.search_steps)
         skill_id = jnp.where(running & (s.started | start), op[:, 0], SK["idle"])
         target = jnp.where(start[:, None], target, s.target)
-        sk, action, done, failed = skills.skill_step(s.skill, skill_id, target, start, ee_pos, ee_rot, width, yaw)
+        sk, action, done, failed, feats = skills.skill_step(s.skill, skill_id, target, start, ee_pos, ee_rot,
+                                                            width, yaw, with_features=True)
+        driving = running & (s.started | start) & ~s.skill.done & ~s.skill.failed | (start & running)
+        action = jnp.where(driving[:, None], self.motor(feats, action), action)
         # looking for a target it has not seen: lift the arm out of the camera's way
         look = jnp.clip(jnp.asarray(LOOK_POS) - ee_pos, -LOOK_STEP, LOOK_STEP)
         grip = jnp.where(op[:, 0] == SK["place"], -1.0, 1.0)
@@ -238,8 +252,8 @@ class ArenaProcedural:
         finished = running & (op_idx >= query["n_ops"])
         fail = (running & started & failed) | lost
         stopped = s.stopped | finished | fail | (s.op >= query["n_ops"])
-        return s.replace(skill=sk, op=op_idx, started=started & ~next_op, stopped=stopped,
-                         failed=s.failed | fail, wait=wait, target=target, key=key), action
+        return (s.replace(skill=sk, op=op_idx, started=started & ~next_op, stopped=stopped,
+                          failed=s.failed | fail, wait=wait, target=target, key=key), action, feats, driving)
 
 
 def _draws(key):

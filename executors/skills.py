@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
@@ -157,13 +158,30 @@ def _waypoint(row, state, target):
     return wp.at[:, 2].max(row[:, 15])
 
 
-def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_width, yaw=None):
+N_FEATURES = len(SKILLS) + MAX_PHASES + 1 + 9 + 9 + 2 + 3
+
+
+def features(state: SkillState, ee_pos, ee_rot, finger_width):
+    """What a learned motor head sees of a running skill [B, N_FEATURES]: the skill and phase
+    (one-hot), time in phase, anchor / origin relative to the EE and the EE position, the hand's
+    rotation, the grasp yaw, finger gap and the held object's size and hang."""
+    B = ee_pos.shape[0]
+    return jnp.concatenate([
+        jax.nn.one_hot(state.skill, len(SKILLS)), jax.nn.one_hot(state.phase, MAX_PHASES),
+        (jnp.minimum(state.t, 40) / 40.0)[:, None], state.anchor - ee_pos, state.origin - ee_pos, ee_pos,
+        ee_rot.reshape(B, 9), jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], -1),
+        jnp.stack([finger_width / 0.08, state.held_half / 0.04, 10.0 * state.held_dz], -1)], -1)
+
+
+def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_width, yaw=None,
+               with_features: bool = False):
     """One control step of every instance's skill.
 
     skill [B] int32 (index in SKILLS; read where start is true), target [B, 3], start [B] bool
     (restart the skill from its first phase), ee_pos [B, 3], ee_rot [B, 3, 3], finger_width [B],
     yaw [B] (optional grasp yaw for a pick started now; default 0). Returns (state, action [B, 7],
-    done [B], failed [B]); done and failed latch until the next start."""
+    done [B], failed [B]); done and failed latch until the next start. ``with_features``: also
+    the ``features`` the action was computed from (before this step's phase change)."""
     target = jnp.asarray(target, jnp.float32)
     B = target.shape[0]
     start = jnp.asarray(start, bool)
@@ -180,6 +198,7 @@ def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_w
         origin=jnp.where(start[:, None], ee_pos, state.origin),
         yaw=jnp.where(is_pick, yaw, state.yaw),
         done=jnp.where(start, False, state.done), failed=jnp.where(start, False, state.failed))
+    feats = features(state, ee_pos, ee_rot, finger_width) if with_features else None
     row = jnp.asarray(_TABLE)[state.skill, state.phase]  # [B, 17]
     wp = _waypoint(row, state, target)
     r_des = jnp.where(row[:, 11, None, None] > 0, jnp.asarray(DRAWER_ROT)[None], top_down(state.yaw))
@@ -214,4 +233,6 @@ def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_w
     new = SkillState(skill=state.skill, phase=phase, t=jnp.where(advance, 0, t),
                      anchor=state.anchor, origin=jnp.where(advance[:, None], ee_pos, state.origin),
                      yaw=state.yaw, held_half=held_half, held_dz=held_dz, done=done, failed=failed)
+    if with_features:
+        return new, action, done, failed, feats
     return new, action, done, failed

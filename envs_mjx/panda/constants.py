@@ -79,9 +79,10 @@ REACH = (0.30, 0.76)
 # Contact bits: (contype & conaffinity') | (contype' & conaffinity) decides a pair.
 BIT_ENV, BIT_OBJECT, BIT_GRIPPER = 1, 2, 4
 
-# Cameras (ray-cast): agent view from the table's far side, and the wrist.
-AGENTVIEW_POS = (1.30, 0.0, 0.70)
-AGENTVIEW_TARGET = (0.45, 0.0, 0.05)
+# Cameras (ray-cast): the agent view from behind and above the robot's base (over its shoulder:
+# from the table's far side the cabinet hides its own handle and the open drawer), and the wrist.
+AGENTVIEW_POS = (-0.25, 0.0, 0.95)
+AGENTVIEW_TARGET = (0.55, 0.0, 0.0)
 AGENTVIEW_HFOV_DEG = 60.0
 WRIST_HFOV_DEG = 75.0
 CAMERA_RANGE = 3.0

@@ -116,6 +116,9 @@ def _cabinet(wb):
     _box(cab, "cabinet_back", (w / 2, hy, hz), (hx - w / 2, 0, hz), rgb)
     ix, iy = C.DRAWER_INNER
     t, h = 0.01, C.DRAWER_WALL_H
+    # the face above the drawer: closed, the drawer's inside is out of every camera's view
+    face_lo = C.DRAWER_FLOOR_Z + h + 0.025
+    _box(cab, "cabinet_face", (w / 2, hy, (2 * hz - face_lo) / 2), (-(hx - w / 2), 0, (2 * hz + face_lo) / 2), rgb)
     drw = cab.add_body(name="drawer", pos=[0.0, 0.0, C.DRAWER_FLOOR_Z])
     drw.add_joint(name="drawer_slide", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0],
                   range=list(C.DRAWER_RANGE), damping=8.0, armature=0.05)

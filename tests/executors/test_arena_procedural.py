@@ -37,10 +37,10 @@ def test_encode_follows_at_most_max_clauses():
 
 def test_perceived_pick_targets_are_near_the_objects():
     insts = suite.load("arena-lh-l1")["instances"][:10]
-    env = PandaBatch(BatchConfig(), insts)
+    env = PandaBatch(BatchConfig(width=64, height=48), insts)  # the evaluator's table-top camera
     st = env.init()
     seg, depth, _ = env.frames_host(st)
-    ex = ArenaProcedural(replace(LEVELS["high"], grasp_miss=0.0, grasp_miss_per_clause=0.0))
+    ex = ArenaProcedural(replace(LEVELS["high"], grasp_miss=0.0, grasp_miss_per_clause=0.0, width=64, height=48))
     s = ex.perceive(ex.init(len(insts), 0), Frames(jnp.asarray(seg), jnp.asarray(depth)), jnp.zeros(len(insts), bool))
     pos = P.object_positions(np.asarray(env.physics.qpos(st)))
     zeros = (jnp.zeros(len(insts)), jnp.zeros(len(insts)), jnp.zeros((len(insts), 2)))
@@ -51,7 +51,7 @@ def test_perceived_pick_targets_are_near_the_objects():
         assert bool(visible.all())
         errs.append(np.linalg.norm(np.asarray(target) - pos[:, k], axis=1))
     env.close()
-    assert np.mean(errs) < 0.012 and np.max(errs) < 0.03, np.round(np.max(errs, 1), 3)
+    assert np.mean(errs) < 0.008 and np.max(errs) < 0.025, np.round(np.max(errs, 1), 3)
 
 
 def _run(inst, executor, text, decisions):

@@ -1,0 +1,1 @@
+"""A learned tiny VLA head for the Panda: trained by behaviour cloning, shipped as an orbax checkpoint."""
