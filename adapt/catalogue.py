@@ -151,6 +151,35 @@ CATALOGUE += (
                 '                        stop = False\n'
                 '                        mechanisms.append("completion_unconfirmed")\n'))),
     Revision(
+        name="arm-completion-checks-earlier-stages",
+        signature="premature_completion",
+        mechanism="completion",
+        tag="rollback",
+        hypothesis="Completion checks only the last stage; an earlier placement that a later motion "
+                   "undid (an object knocked off its place) goes unnoticed, and the episode is declared "
+                   "done. Checking every lasting stage, and going back to the first one found undone, "
+                   "would repair it.",
+        expected_effect="fewer episodes declared complete with an earlier stage undone; more rollbacks",
+        indicator="'rollback' logged where the parent declared completion",
+        falsifier="declared-but-unsuccessful episodes persist, or rollbacks end in timeouts",
+        edits=(("    return s.goals[s.index:] if s.params.task_plan else _lasting(s.check or s.goals)\n",
+                "    return _lasting(s.check or s.goals)  # every lasting stage, not only the remaining one\n"),
+               ("                except ReasonerError:\n                    stop = False\n",
+                "                except ReasonerError:\n                    stop = False\n"
+                "                if not stop and p.task_plan:\n"
+                "                    for k, g in enumerate(s.goals[:-1]):\n"
+                "                        if g not in _lasting(s.goals):\n"
+                "                            continue\n"
+                "                        try:\n"
+                "                            undone = not reasoner.ask(\"goal_status\", goal=g, frames=[R])[\"reached\"]\n"
+                "                        except ReasonerError:\n"
+                "                            break\n"
+                "                        if undone:\n"
+                "                            s.index, s.mode, s.retries, s.confirmations = k, \"recover\", 1, 0\n"
+                "                            s.query, refresh, progress = _stage_query(s), True, \"rollback\"\n"
+                "                            mechanisms.append(\"rollback\")\n"
+                "                            break\n"))),
+    Revision(
         name="arm-progress-confirm-twice",
         signature="lost_after_advance",
         mechanism="progress",

@@ -12,10 +12,9 @@ harness, each an editable policy with named parameters and each switchable off t
                                    latest frame, no checkpoints.
 - recovery       ("recover"):      when the VLA stops (done or failed) with the stage not done, a
                                    corrective retry of the stage is kept until it is done.
-- completion     ("completion"):   the stop is declared only when the reasoner confirms every
-                                   planned stage against the latest frame; a stage found undone
-                                   again is rolled back to. Off: stop when the VLA stops on the
-                                   last stage.
+- completion     ("completion"):   the stop is declared only when the reasoner confirms the
+                                   goals not yet confirmed (the last stage) against the latest
+                                   frame. Off: stop when the VLA stops on the last stage.
 """
 
 from __future__ import annotations
@@ -85,8 +84,17 @@ def _stage_query(s: State) -> str:
     return text if s.mode == "execute" else f"retry {s.retries}: {text}"
 
 
-def _all_goals(s: State) -> list:
-    return s.check or s.goals
+def _lasting(goals: list) -> list:
+    """Goals whose effect should still hold at the end: an "open ..." stage that a later "close ..."
+    stage undoes is left out."""
+    texts = [g["instruction"].lower() for g in goals]
+    return [g for k, g in enumerate(goals)
+            if not (texts[k].startswith("open") and any(t.startswith("close") for t in texts[k + 1:]))]
+
+
+def _remaining(s: State) -> list:
+    """What the completion check asks about: the goals not confirmed yet."""
+    return s.goals[s.index:] if s.params.task_plan else _lasting(s.check or s.goals)
 
 
 def step(s: State, obs, reasoner):
@@ -101,7 +109,7 @@ def step(s: State, obs, reasoner):
         if p.task_plan:
             status = reasoner.ask("goal_status", goal=goal, frames=_frames(s, R))
         else:  # one goal, the whole instruction: done when every planned stage is
-            verdict = reasoner.ask("task_status", remaining=_all_goals(s), frames=_frames(s, R))
+            verdict = reasoner.ask("task_status", remaining=_lasting(s.check or s.goals), frames=_frames(s, R))
             status = {"reached": verdict["complete"], "evidence": verdict["evidence"]}
     except ReasonerError as e:
         return Handoff(query=s.query, state=s, vla_frames=p.vla_frames, mode=s.mode, goal_index=s.index,
@@ -115,17 +123,11 @@ def step(s: State, obs, reasoner):
             if p.completion:
                 mechanisms.append("completion")
                 try:
-                    verdict = reasoner.ask("task_status", remaining=_all_goals(s), frames=_frames(s, R))
+                    verdict = reasoner.ask("task_status", remaining=_remaining(s), frames=_frames(s, R))
                     stop = bool(verdict["complete"])
                     evidence = verdict["evidence"]
                 except ReasonerError:
                     stop = False
-                if not stop and p.task_plan:
-                    back = _first_undone(s, R, reasoner)
-                    if back is not None and back != s.index:
-                        s.index, s.mode, s.retries, s.confirmations = back, "recover", 1, 0
-                        s.query, refresh, progress = _stage_query(s), True, "rollback"
-                        mechanisms.append("rollback")
             else:
                 stop = stopped
             if stop:
@@ -153,14 +155,3 @@ def step(s: State, obs, reasoner):
     return Handoff(query="" if stop else s.query, state=s, stop=stop, refresh=refresh, vla_frames=p.vla_frames,
                    progress=progress, mode=s.mode, goal_index=s.index, evidence=evidence[:300],
                    mechanisms=tuple(mechanisms))
-
-
-def _first_undone(s: State, R: int, reasoner):
-    """The first earlier stage the reasoner no longer sees done (None if all look done)."""
-    for k, g in enumerate(s.goals[:-1]):
-        try:
-            if not reasoner.ask("goal_status", goal=g, frames=[R])["reached"]:
-                return k
-        except ReasonerError:
-            return None
-    return None
