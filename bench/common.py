@@ -84,10 +84,10 @@ def _git_state() -> dict:
     """Commit and dirty files: the tree changes under the benchmark, so say which one was measured."""
     def git(*a):
         try:
-            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.strip()
+            return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, timeout=10).stdout.rstrip()
         except (OSError, subprocess.SubprocessError):
             return ""
-    return {"commit": git("rev-parse", "--short", "HEAD"),
+    return {"commit": git("rev-parse", "--short", "HEAD").strip(),
             "dirty": [ln[3:] for ln in git("status", "--short", "--untracked-files=no").splitlines()]}
 
 

@@ -81,12 +81,13 @@ def fit(x, y, groups, hidden=(256, 256), steps=4000, batch=2048, lr=2e-3, seed=0
     from executors.vla.model import ACTION_SCALE, TinyVLA
     rng = np.random.default_rng(seed)
     ids = np.unique(groups)
-    val_ids = rng.choice(ids, max(1, len(ids) // 10), replace=False)
+    n_val = max(1, len(ids) // 10) if len(ids) >= 2 else 0  # one instance: nothing to hold out
+    val_ids = rng.choice(ids, n_val, replace=False)
     val = np.isin(groups, val_ids)
     mean, std = x[~val].mean(0), x[~val].std(0) + 1e-3
     norm = lambda a: (a - mean) / std  # noqa: E731
     xt, yt = jnp.asarray(norm(x[~val])), jnp.asarray(y[~val] / np.asarray(ACTION_SCALE))
-    xv, yv = jnp.asarray(norm(x[val])), jnp.asarray(y[val] / np.asarray(ACTION_SCALE))
+    xv, yv = (jnp.asarray(norm(x[val])), jnp.asarray(y[val] / np.asarray(ACTION_SCALE))) if n_val else (xt, yt)
     module = TinyVLA(tuple(hidden))
     net = module.init(jax.random.PRNGKey(seed), xt[:1])["params"]
     sched = optax.cosine_decay_schedule(lr, steps)
