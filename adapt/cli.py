@@ -130,7 +130,8 @@ def run(args) -> dict:
     top = {"success_rate": float(np.mean(srs)), "success_rate_sd": float(np.std(srs, ddof=1)) if len(srs) > 1 else 0.0,
            "restarts": selected, "split": "test", "suite": args.suite}
     atomic_write(out / "selected.json", json.dumps(top, indent=1))
-    _baseline_paths(out, ecfg, selected[0])
+    if not registry.is_arm_suite(args.suite):  # top-down paths: navigation only
+        _baseline_paths(out, ecfg, selected[0])
     write_report(out)
     return top
 
