@@ -10,11 +10,18 @@ from executors import base as B
 def test_every_registered_executor_jits(name):
     ex = registry.make_executor(name)
     cfg = ex.config
-    frames = B.Frames(np.zeros((2, cfg.height, cfg.width), np.int16), np.ones((2, cfg.height, cfg.width), np.float32))
-    q = {k: np.stack([v, v]) for k, v in ex.encode("walk to the red sofa").items()}
+    arm = name.startswith("arena")  # table top: 7-D actions from frames + the arm's joints
+    proprio = np.tile(np.array([0.0, 0.3, 0.0, -1.57, 0.0, 2.0, -0.785, 0.04, 0.04], np.float32), (2, 1))
+    frames = B.Frames(np.zeros((2, cfg.height, cfg.width), np.int16), np.ones((2, cfg.height, cfg.width), np.float32),
+                      proprio if arm else None)
+    text = "put the apple in the bowl" if arm else "walk to the red sofa"
+    q = {k: np.stack([v, v]) for k, v in ex.encode(text).items()}
     ctx = B.Context(np.zeros(2, bool), np.ones(2, bool), np.full(2, 4, np.int32))
     s, a = jax.jit(ex.act)(ex.init(2, 0), frames, q, ctx)
-    assert a.shape == (2,) and ((np.asarray(a) >= 0) & (np.asarray(a) < len(B.ACTIONS))).all()
+    if arm:
+        assert a.shape == (2, 7) and np.isfinite(np.asarray(a)).all()
+    else:
+        assert a.shape == (2,) and ((np.asarray(a) >= 0) & (np.asarray(a) < len(B.ACTIONS))).all()
 
 
 def test_unknown_names_list_the_known_ones():
