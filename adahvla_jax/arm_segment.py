@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from adahvla_jax.segment import TRACES, MjxPlacement, cached, first_tick_only
+from adahvla_jax.segment import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
 from executors.base import Frames
 
@@ -82,14 +82,7 @@ def _mjx_program(env, executor, ik):
         finite = jnp.isfinite(data.qpos).all(axis=1) & jnp.isfinite(data.qvel).all(axis=1)
         return data, es, (seg, depth, gids[-1]), sk, poses, finite
 
-    def frame(model, seg_table, data):
-        TRACES["count"] += 1
-        return env.frames_jax(model, data, seg_table)
-
-    def init(model, qpos):
-        TRACES["count"] += 1
-        return physics.init(model, qpos)
-    return jax.jit(segment, donate_argnums=(2, 3)), jax.jit(frame), jax.jit(init)
+    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
 
 def _c_program(env, executor, ik):
@@ -110,11 +103,6 @@ class MjxArmSegment(MjxPlacement):
         self._run, self._frame, self._init = cached(_mjx_program, _key, env, executor, ik)
         self.place_model()
 
-    def init(self, seed):
-        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
-        es = self._shard(self.executor.init(self.env.batch, seed))
-        return data, es, self._frame(self.model, self.seg_table, data)
-
     def run(self, carry, query, ctx, active):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, sk, poses, finite = self._run(self.model, self.seg_table, data, es, frame, query, ctx, active)
@@ -130,8 +118,7 @@ class CArmSegment:
         self._control, self._ee = cached(_c_program, _key, env, executor, ik)
 
     def init(self, seed):
-        state = self.env.init()
-        return state, self.executor.init(self.env.batch, seed), self.env.frames_host(state)
+        return c_init(self.env, self.executor, seed)
 
     def run(self, carry, query, ctx, active):
         env, phys = self.env, self.env.physics

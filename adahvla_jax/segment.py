@@ -77,14 +77,19 @@ def _mjx_program(env, executor, loco):
         finite = jnp.isfinite(data.qpos).all(axis=1) & jnp.isfinite(data.qvel).all(axis=1)
         return data, es, (seg, depth, gids[-1]), actions, poses, finite
 
+    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
+
+
+def frame_and_init_programs(env):
+    """The jitted boundary-frame and initial-state programs every MJX segment needs."""
     def frame(model, seg_table, data):
         TRACES["count"] += 1
         return env.frames_jax(model, data, seg_table)
 
     def init(model, qpos):
         TRACES["count"] += 1
-        return physics.init(model, qpos)
-    return jax.jit(segment, donate_argnums=(2, 3)), jax.jit(frame), jax.jit(init)
+        return env.physics.init(model, qpos)
+    return jax.jit(frame), jax.jit(init)
 
 
 def _c_program(env, executor, loco):
@@ -107,7 +112,13 @@ def cached(build, keyfn, env, executor, loco):
 
 class MjxPlacement:
     """Where an MJX segment's arrays live: on several local devices the batch is sharded over
-    them (adahvla_jax.sharding), else everything is committed to the one device."""
+    them (adahvla_jax.sharding), else everything is committed to the one device. Subclasses set
+    env, executor, _init and _frame (frame_and_init_programs)."""
+
+    def init(self, seed):
+        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
+        es = self._shard(self.executor.init(self.env.batch, seed))
+        return data, es, self._frame(self.model, self.seg_table, data)
 
     def place_model(self):
         self.mesh = local_mesh(self.env.batch)
@@ -131,11 +142,6 @@ class MjxSegment(MjxPlacement):
         self._run, self._frame, self._init = cached(_mjx_program, _program_key, env, executor, loco)
         self.place_model()
 
-    def init(self, seed):
-        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
-        es = self._shard(self.executor.init(self.env.batch, seed))
-        return data, es, self._frame(self.model, self.seg_table, data)
-
     def run(self, carry, query, ctx, active):
         # inputs in one canonical placement every call (outputs may come back placed otherwise),
         # so the program compiles once; a no-op on one device
@@ -153,8 +159,7 @@ class CSegment:
         self._act, self._ctrl = cached(_c_program, _program_key, env, executor, loco)
 
     def init(self, seed):
-        state = self.env.init()
-        return state, self.executor.init(self.env.batch, seed), self.env.frames_host(state)
+        return c_init(self.env, self.executor, seed)
 
     def run(self, carry, query, ctx, active):
         env, phys = self.env, self.env.physics
@@ -176,6 +181,12 @@ class CSegment:
         finite = np.isfinite(state).all(axis=1)
         return (state, es, (seg, depth, gid)), Boundary(np.stack(actions), np.stack(poses), seg, depth,
                                                         gid, finite)
+
+
+def c_init(env, executor, seed):
+    """A C-engine segment's first carry: physics state, executor state, boundary frame."""
+    state = env.init()
+    return state, executor.init(env.batch, seed), env.frames_host(state)
 
 
 def make_segment(env, executor, loco):

@@ -140,7 +140,8 @@ def ship(run: Path) -> Path:
     if SHIPPED.exists():
         shutil.rmtree(SHIPPED)
     SHIPPED.mkdir(parents=True)
-    shutil.copytree(run / "checkpoint", SHIPPED / "checkpoint")
+    # orbax's commit_success.txt records the machine's absolute path; restoring does not need it
+    shutil.copytree(run / "checkpoint", SHIPPED / "checkpoint", ignore=shutil.ignore_patterns("commit_success.txt"))
     for f in ("meta.json", "curve.png"):
         if (run / f).exists():
             shutil.copy(run / f, SHIPPED / f)
