@@ -185,7 +185,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
             prev = json.loads((out / "train_info.json").read_text())
             offset = int(prev.get("total_env_steps", 0))
         print(f"resuming from {restore} (step offset {offset:,d})", flush=True)
-    run_k = len(list(ckpt_root.glob("run*"))) if ckpt_root.exists() else 0
+    run_k = 1 + max((int(p.name[3:]) for p in ckpt_root.glob("run*") if p.name[3:].isdigit()), default=-1)
 
     env = Go2Joystick(env_cfg)
     c = env.c
@@ -208,7 +208,20 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     network_factory = functools.partial(
         ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=ppo_cfg.policy_hidden,
         value_hidden_layer_sizes=ppo_cfg.value_hidden, policy_obs_key="state", value_obs_key="privileged_state")
-    stopped_early = False
+    stopped_early, ckpt_errors = False, []
+    if checkpoints == "orbax":  # a checkpoint that fails to save is recorded, and training goes on
+        from brax.training.agents.ppo import checkpoint as ppo_checkpoint
+        brax_save = ppo_checkpoint.save
+
+        def save_or_record(*a, **k):
+            if ckpt_errors:
+                return None
+            try:
+                return brax_save(*a, **k)
+            except Exception as e:  # noqa: BLE001 - e.g. an orbax/flax version mismatch
+                ckpt_errors.append(f"{type(e).__name__}: {e}")
+                print(f"checkpoint save failed, continuing without checkpoints: {ckpt_errors[0]}", flush=True)
+        ppo_checkpoint.save = save_or_record
     try:
         ppo.train(
             environment=env, num_timesteps=ppo_cfg.num_timesteps, num_evals=ppo_cfg.num_evals,
@@ -230,12 +243,15 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
         print(str(e), flush=True)
     finally:
         rec.close()
+        if checkpoints == "orbax":
+            ppo_checkpoint.save = brax_save
     wall = time.time() - t0
     rec.save_curve()
     steps_this_run = rec.steps
     info = {
         **{k: meta_base[k] for k in ("env", "ppo", "device")},
-        "jax": jax.__version__, "checkpoints": checkpoints, "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
+        "jax": jax.__version__, "checkpoints": checkpoints, "checkpoint_error": ckpt_errors[0] if ckpt_errors else None,
+        "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
         "env_steps_this_run": steps_this_run, "total_env_steps": offset + steps_this_run,
         "wall_s_this_run": wall, "wall_s_total": float(prev.get("wall_s_total", 0.0)) + wall,
         "train_sps_median": sorted(rec.sps)[len(rec.sps) // 2] if rec.sps else None,
