@@ -1,0 +1,150 @@
+"""What each part of the table-top physics costs on MJX: the raw ceiling of the Panda scene under
+physics-budget variants, each with a check that the objects still rest where they were put.
+
+    python -m bench.arm_physics --batch 4096 --out $OUT                  # on a GPU
+    python -m bench.arm_physics --batch 16 --steps 20 --variants base iters3   # a quick CPU look
+
+Every variant starts from the shipped scene (``envs_mjx.panda.world.build_model``) with the
+suite's per-instance layouts, holds the home pose and steps ``--steps`` control steps of physics
+(``nsub`` physics steps each). Reported per variant: physics steps/s (batch x steps / s, compile
+apart), the contact and constraint-row counts MJX allocates, and the rest check: how far objects
+moved (p95 / max over objects and instances, mm), and NaN instances. A variant changes only the
+model handed to ``mjx.put_model``; ``no-box-box`` is a diagnostic (it drops every box-box pair,
+which no real scene may do), the rest are candidate settings. Results are appended to the JSON
+after each variant, so a run that is cut short keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from bench.common import median, now, prepare_jax
+
+
+def _numeric(m: mujoco.MjModel, name: str, value: float) -> None:
+    m.numeric_data[m.numeric_adr[m.numeric(name).id]] = value
+
+
+def _object_condim(dim: int, kinds=("box", "sphere", "capsule")):
+    def apply(m, slots):
+        from envs_mjx.panda import constants as C
+        for (slot, kind), g in zip(C.OBJECT_SLOTS, slots.object_geom):
+            if kind in kinds:
+                m.geom_condim[g] = dim
+    return apply
+
+
+def _solver(iterations: int, ls: int):
+    def apply(m, slots):
+        m.opt.iterations, m.opt.ls_iterations = iterations, ls
+    return apply
+
+
+def _no_box_box(m, slots):
+    box = mujoco.mjtGeom.mjGEOM_BOX
+    for g in range(m.ngeom):  # objects keep their pairs with everything that is not a box
+        if m.geom_type[g] == box and g not in slots.object_geom:
+            m.geom_conaffinity[g] &= ~2  # BIT_OBJECT
+    for g in slots.object_geom:
+        if m.geom_type[g] == box:
+            m.geom_contype[g] = 0
+
+
+VARIANTS = {
+    "base": [],
+    "iters3": [_solver(3, 5)],
+    "iters1": [_solver(1, 4)],
+    "elliptic": [lambda m, s: setattr(m.opt, "cone", mujoco.mjtCone.mjCONE_ELLIPTIC)],
+    "blocks-condim3": [_object_condim(3, ("box",))],
+    "condim3": [_object_condim(3)],
+    "pairs8": [lambda m, s: _numeric(m, "max_geom_pairs", 8)],
+    "contacts16": [lambda m, s: _numeric(m, "max_contact_points", 16)],
+    "no-box-box": [_no_box_box],
+    "pairs8-contacts16-iters3": [lambda m, s: _numeric(m, "max_geom_pairs", 8),
+                                 lambda m, s: _numeric(m, "max_contact_points", 16), _solver(3, 5)],
+}
+
+
+def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from adahvla_jax import registry
+    from envs_mjx.panda import constants as C, world
+    from envs_mjx.physics import MjxPhysics
+
+    base, slots = world.build_model()
+    m = copy.deepcopy(base)
+    for tweak in VARIANTS[name]:
+        tweak(m, slots)
+    pool = registry.load_suite(suite_name)["instances"]
+    per = [world.instance_arrays(base, slots, pool[b % len(pool)]) for b in range(batch)]
+    fields = {k: np.stack([p[0][k] for p in per]) for k in world.LAYOUT_FIELDS}
+    qpos0 = np.stack([p[2] for p in per])
+    from envs_mjx.panda.batch import make_camera
+    phys = MjxPhysics(m, fields, make_camera(slots, "agentview", 8, 6))
+    nsub = max(1, round(C.CONTROL_DT / m.opt.timestep))
+    data = jax.jit(phys.init)(phys.model, qpos0)
+    u = jnp.asarray(np.tile(world.HOME_CTRL, (batch, 1)), jnp.float32)
+    prog = jax.jit(lambda md, d: jax.lax.fori_loop(0, steps, lambda _, x: phys.step(md, x, u, nsub), d))
+    t = now()
+    out = jax.block_until_ready(prog(phys.model, data))
+    compile_s = now() - t
+    times = []
+    for _ in range(reps):
+        t = now()
+        jax.block_until_ready(prog(phys.model, data))
+        times.append(now() - t)
+    adr = np.asarray(slots.object_qadr)[:, None] + np.arange(3)
+    q0, q1 = qpos0[:, adr], np.asarray(out.qpos)[:, adr]
+    moved = np.linalg.norm(q1 - q0, axis=-1) * 1000.0  # [B, objects] mm
+    bad = ~np.isfinite(moved).all(axis=1)
+    ok = moved[~bad]
+    d0 = mjx.make_data(mjx.put_model(m))
+    impl = getattr(d0, "_impl", d0)
+    return {"variant": name, "batch": batch, "control_steps": steps, "physics_steps": steps * nsub,
+            "steps_per_s": batch * steps * nsub / median(times), "compile_s": compile_s, "run_s": times,
+            "ncon": int(impl.contact.dist.shape[0]), "nefc": int(impl.efc_J.shape[0]),
+            "iterations": int(m.opt.iterations), "ls_iterations": int(m.opt.ls_iterations),
+            "cone": "elliptic" if m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC else "pyramidal",
+            "rest_moved_mm": {"p95": float(np.percentile(ok, 95)) if ok.size else None,
+                              "max": float(ok.max()) if ok.size else None},
+            "nan_instances": int(bad.sum())}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--batch", type=int, default=4096)
+    ap.add_argument("--steps", type=int, default=40, help="control steps held per timed run (20 Hz)")
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--suite", default="arena-lh-l2")
+    ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="NAME",
+                    help=f"of: {', '.join(VARIANTS)}")
+    ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    args = ap.parse_args(argv)
+    prepare_jax()
+    from bench.common import device_info
+    from bench.throughput import slug
+    info = device_info()
+    name = info["device_kind"] if info["platform"] == "gpu" else info["cpu_model"]
+    args.out.mkdir(parents=True, exist_ok=True)
+    path = args.out / f"{slug(name)}_mjx_panda_physics_B{args.batch}.json"
+    rec = {"device": info, "suite": args.suite, "batch": args.batch, "variants": []}
+    for v in args.variants:
+        r = measure(v, args.batch, args.steps, args.reps, args.suite)
+        rec["variants"].append(r)
+        path.write_text(json.dumps(rec, indent=1))
+        print(json.dumps({k: r[k] for k in ("variant", "steps_per_s", "compile_s", "ncon", "nefc",
+                                              "rest_moved_mm", "nan_instances")}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
