@@ -210,7 +210,7 @@ class ArenaProcedural:
         return target, visible, (yaw + math.pi / 2) % math.pi - math.pi / 2
 
     def act(self, s: ArenaState, frames: Frames, query: dict, ctx: Context, t=0):
-        s, action, _, _ = self.act_features(s, frames, query, ctx)
+        s, action, _, _, _ = self.act_features(s, frames, query, ctx)
         return s, action
 
     def motor(self, feats, action):
@@ -219,8 +219,9 @@ class ArenaProcedural:
         return action
 
     def act_features(self, s: ArenaState, frames: Frames, query: dict, ctx: Context):
-        """act, plus the skill features [B, F] and where a skill drove the action [B] (the
-        behaviour-cloning record of executors.vla.train)."""
+        """act, plus the skill features [B, F], where a skill drove the action [B] and the
+        scripted skill's own action [B, 7] (the behaviour-cloning record of executors.vla.train:
+        where ``motor`` is a learned head, the scripted action labels the states it visits)."""
         restart = ctx.new_query
         s = s.replace(op=jnp.where(restart, 0, s.op), started=s.started & ~restart,
                       stopped=s.stopped & ~restart, failed=s.failed & ~restart, wait=jnp.where(restart, 0, s.wait))
@@ -240,6 +241,7 @@ class ArenaProcedural:
         sk, action, done, failed, feats = skills.skill_step(s.skill, skill_id, target, start, ee_pos, ee_rot,
                                                             width, yaw, with_features=True)
         driving = running & (s.started | start) & ~s.skill.done & ~s.skill.failed | (start & running)
+        scripted = action
         action = jnp.where(driving[:, None], self.motor(feats, action), action)
         # looking for a target it has not seen: lift the arm out of the camera's way
         look = jnp.clip(jnp.asarray(LOOK_POS) - ee_pos, -LOOK_STEP, LOOK_STEP)
@@ -253,7 +255,8 @@ class ArenaProcedural:
         fail = (running & started & failed) | lost
         stopped = s.stopped | finished | fail | (s.op >= query["n_ops"])
         return (s.replace(skill=sk, op=op_idx, started=started & ~next_op, stopped=stopped,
-                          failed=s.failed | fail, wait=wait, target=target, key=key), action, feats, driving)
+                          failed=s.failed | fail, wait=wait, target=target, key=key), action, feats, driving,
+                scripted)
 
 
 def _draws(key):

@@ -8,8 +8,16 @@ no missed grasps, exact placement) runs whole instructions on the C engine, on i
 the suite generator with seeds of its own (``DEMO_SEEDS``), never the suites' instances. Every
 control step where a skill drives the arm gives one (skill features, action) pair. The network
 (executors.vla.model) is fitted to them with Adam on the mean squared error of actions in units
-of their limits; a tenth of the instances is held out for validation. Writes into --out:
-``checkpoint/`` (orbax), ``meta.json`` (data, training, losses), ``curve.png``.
+of their limits; a tenth of the instances is held out for validation.
+
+Then ``--dagger`` rounds (DAgger): the network itself drives the same instances, the scripted
+skill labels every state it visits with the action it would have taken, the pairs join the data
+set and the network is fitted again. Plain behaviour cloning only sees the scripted motions' own
+states, so a learned head that drifts a few millimetres off them in the last centimetres of a
+grasp meets states it never saw; the rounds put those states in the data.
+
+Writes into --out: ``checkpoint/`` (orbax), ``meta.json`` (data, rounds, training, losses),
+``curve.png``.
 """
 
 from __future__ import annotations
@@ -28,8 +36,10 @@ DEMO_SEEDS = {"arena-lh-l1": 12027, "arena-lh-l2": 13027}
 CAMERA = (64, 48)
 
 
-def collect(instances: list[dict], steps: int, show_bar: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(features [N, F], actions [N, 7], instance index [N]) from one batch of demonstrations."""
+def collect(instances: list[dict], steps: int, show_bar: bool = True, learner: tuple | None = None):
+    """(features [N, F], scripted actions [N, 7], instance index [N], fraction of each instruction's
+    skills done [B]) from one batch of rollouts: the scripted skills drive, or ``learner`` =
+    (params, hidden) does and the scripted skills only label."""
     import jax
     import jax.numpy as jnp
     from tqdm import tqdm
@@ -42,7 +52,12 @@ def collect(instances: list[dict], steps: int, show_bar: bool = True) -> tuple[n
 
     cfg = replace(LEVELS["high"], level="demo", max_clauses=8, grasp_miss=0.0, grasp_miss_per_clause=0.0,
                   place_sigma=0.0, width=CAMERA[0], height=CAMERA[1])
-    ex, ik = ArenaProcedural(cfg), ArmIK()
+    if learner is None:
+        ex = ArenaProcedural(cfg)
+    else:
+        from executors.vla.head import TinyVLAExecutor
+        ex = TinyVLAExecutor(learner[0], {"hidden": list(learner[1]), "digest": "dagger-round"}, cfg)
+    ik = ArmIK()
     B = len(instances)
     env = PandaBatch(BatchConfig(width=CAMERA[0], height=CAMERA[1]), instances)
     phys = env.physics
@@ -52,14 +67,15 @@ def collect(instances: list[dict], steps: int, show_bar: bool = True) -> tuple[n
     @jax.jit
     def step(es, seg, depth, qpos, qvel, first):
         ctx = Context(refresh=jnp.full(B, first), new_query=jnp.full(B, first), n_frames=jnp.full(B, 4, jnp.int32))
-        es, action, feats, driving = ex.act_features(es, Frames(seg, depth, qpos[:, :9]), query, ctx)
-        return es, ik.ctrl(action, qpos, qvel), action, feats, driving
+        es, action, feats, driving, scripted = ex.act_features(es, Frames(seg, depth, qpos[:, :9]), query, ctx)
+        return es, ik.ctrl(action, qpos, qvel), scripted, feats, driving
 
     state = env.init()
     es = ex.init(B, 0)
     seg, depth, _ = env.frames_host(state)
     feats, acts, idx = [], [], []
-    for t in tqdm(range(steps), desc="demonstrations", unit="step", disable=not show_bar, file=sys.stderr):
+    desc = "demonstrations" if learner is None else "DAgger rollouts"
+    for t in tqdm(range(steps), desc=desc, unit="step", disable=not show_bar, file=sys.stderr):
         if t % C.TICK_STEPS == 0 and t:
             seg, depth, _ = env.frames_host(state)
         es, u, a, f, d = step(es, seg, depth, phys.qpos(state), phys.qvel(state), t == 0)
@@ -69,7 +85,8 @@ def collect(instances: list[dict], steps: int, show_bar: bool = True) -> tuple[n
         idx.append(np.flatnonzero(d))
         state = phys.step(state, np.asarray(u), env.nsub)
     env.close()
-    return np.concatenate(feats), np.concatenate(acts), np.concatenate(idx)
+    done = np.asarray(es.op) / np.maximum(np.asarray(query["n_ops"]), 1)
+    return np.concatenate(feats), np.concatenate(acts), np.concatenate(idx), np.minimum(done, 1.0)
 
 
 def fit(x, y, groups, hidden=(256, 256), steps=4000, batch=2048, lr=2e-3, seed=0, log_every=100):
@@ -156,6 +173,7 @@ def main(argv=None) -> int:
     ap.add_argument("--demo-steps", type=int, default=600, help="control steps per demonstration")
     ap.add_argument("--steps", type=int, default=4000, help="Adam steps")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    ap.add_argument("--dagger", type=int, default=2, help="DAgger rounds after behaviour cloning (0: none)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-bar", action="store_true")
     ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's checkpoint into the package and exit")
@@ -172,10 +190,21 @@ def main(argv=None) -> int:
     instances = []
     for name, seed in DEMO_SEEDS.items():
         instances += suite.generate(name, seed=seed)["instances"][: args.instances]
-    x, y, g = collect(instances, args.demo_steps, show_bar=not args.no_bar)
+    hidden = tuple(args.hidden)
+    x, y, g, done = collect(instances, args.demo_steps, show_bar=not args.no_bar)
     t_collect = time.perf_counter() - t0
     print(f"{len(x)} (features, action) pairs from {len(instances)} demonstrations in {t_collect:.0f} s", flush=True)
-    params, curve, split = fit(x, y, g, tuple(args.hidden), args.steps, seed=args.seed)
+    params, curve, split = fit(x, y, g, hidden, args.steps, seed=args.seed)
+    rounds = [{"round": 0, "driver": "scripted", "pairs": int(len(x)), "skills_done": float(done.mean()),
+               "final": curve[-1]}]
+    for r in range(1, args.dagger + 1):
+        xr, yr, gr, done = collect(instances, args.demo_steps, show_bar=not args.no_bar, learner=(params, hidden))
+        x, y, g = np.concatenate([x, xr]), np.concatenate([y, yr]), np.concatenate([g, gr])
+        print(f"DAgger round {r}: the head did {done.mean():.1%} of the skills; {len(xr)} new pairs, "
+              f"{len(x)} in all", flush=True)
+        params, curve, split = fit(x, y, g, hidden, args.steps, seed=args.seed)
+        rounds.append({"round": r, "driver": "learned head of the round before", "pairs": int(len(xr)),
+                       "skills_done_by_previous_head": float(done.mean()), "final": curve[-1]})
     args.out.mkdir(parents=True, exist_ok=True)
     ck = (args.out / "checkpoint").resolve()
     if ck.exists():
@@ -186,6 +215,7 @@ def main(argv=None) -> int:
     meta = {"model": "TinyVLA", "hidden": list(args.hidden), "features": int(x.shape[1]),
             "demonstrations": {"instances": len(instances), "seeds": DEMO_SEEDS, "control_steps": args.demo_steps,
                                "pairs": int(len(x)), **split},
+            "dagger_rounds": rounds,
             "training": {"adam_steps": args.steps, "final": curve[-1], "collect_s": round(t_collect, 1),
                          "total_s": round(time.perf_counter() - t0, 1)}, "curve": curve}
     (args.out / "meta.json").write_text(json.dumps(meta, indent=1))

@@ -21,7 +21,7 @@ def test_shipped_checkpoint_loads_through_the_registry():
 
 def test_head_imitates_the_scripted_actions_on_new_demonstrations():
     insts = suite.generate("arena-lh-l1", seed=777)["instances"][:2]  # neither suite's nor training's
-    x, y, _ = train.collect(insts, 120, show_bar=False)
+    x, y, _, _ = train.collect(insts, 120, show_bar=False)
     ex = registry.make_executor("arena-tiny-vla")
     pred = np.asarray(ex.motor(jnp.asarray(x), None))
     pos_err = np.abs(pred[:, :3] - y[:, :3]).mean()
@@ -33,10 +33,15 @@ def test_training_entry_point_writes_a_loadable_checkpoint(tmp_path, monkeypatch
     monkeypatch.setattr(train, "DEMO_SEEDS", {"arena-lh-l1": 12027})
     out = tmp_path / "run"
     assert train.main(["--out", str(out), "--instances", "1", "--demo-steps", "40", "--steps", "20",
-                       "--hidden", "16", "--no-bar"]) == 0
+                       "--hidden", "16", "--dagger", "1", "--no-bar"]) == 0
     ex = head.load(out)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["hidden"] == [16] and meta["demonstrations"]["instances"] == 1
+    assert [r["round"] for r in meta["dagger_rounds"]] == [0, 1] and meta["dagger_rounds"][1]["pairs"] > 0
+    # a DAgger round: the head drives, the scripted skills label; the labels are not the head's own
+    x, y, _, _ = train.collect(suite.generate("arena-lh-l1", seed=12027)["instances"][:1], 40, show_bar=False,
+                               learner=(ex.params, (16,)))
+    assert len(x) > 0 and not np.allclose(np.asarray(ex.motor(jnp.asarray(x), None)), y, atol=1e-3)
     feats = jnp.zeros((3, meta["features"]))
     assert ex.motor(feats, None).shape == (3, 7)
     assert (out / "curve.png").exists()
