@@ -8,12 +8,17 @@ VLA sequences; it knows the arena's cabinet geometry (``constants.CABINET_*``) a
 
 Targets (world frame, given every step, may move): pick: the object's centre; place: the centre
 of the place's surface (its z is the surface); open/close_drawer: the handle bar's centre.
-Grasps are top-down at ``yaw`` (the fingers' closing direction, radians about z; 0 = along +x);
+Grasps are top-down at ``yaw`` (the fingers' closing direction, radians about z; 0 = along +x;
+of yaw and yaw + pi the one that keeps joint 7 mid-range), and a place turns it with the arm's
+swing;
 the drawer's bar is pinched from above-behind with the hand pitched 45 degrees, so the hand's
 collision capsule clears the drawer front. The held object's half-height is taken as half the
 finger gap at the grasp (true for spheres, capsules held across, blocks held across faces).
 
-Limits: no obstacle avoidance (the gripper only meets objects, the table and the drawer front);
+Limits: no obstacle avoidance beyond carrying over the cabinet (the gripper only meets objects,
+the table and the drawer front); joint 7 is kept in range from the EE pose alone (the skills do
+not see the joints), by the relation in ``centred_yaw``; a long object lying along x in the drawer
+snags on the cabinet's face when lifted out;
 a phase that overruns its step budget sets ``failed``; a grasp that closes to less than
 MIN_GRASP_WIDTH (nothing between the pads) sets ``failed``.
 """
@@ -28,6 +33,7 @@ import numpy as np
 from flax import struct
 
 from envs_mjx.panda import constants as C
+from envs_mjx.panda.world import HOME
 from executors import arm
 
 SKILLS = ("idle", "pick", "place", "open_drawer", "close_drawer")
@@ -53,10 +59,15 @@ RELEASE = 2.0  # gripper code: open to the held object's width + 2 RELEASE_GAP, 
 # settles (a sphere or lying capsule given any push rolls on: condim 3 has no rolling friction)
 RELEASE_GAP = 0.0025
 ROT_TOL = 0.06
+HOME_Q7 = float(HOME[6])
+REHOME_DIST = 0.06  # a drawer approach farther than this from its waypoint keeps the wrist home
+CABINET_CLEAR_Z = 2 * C.CABINET_HALF[2] + 0.06  # carrying height over the cabinet (top + held object)
+CABINET_MARGIN = 0.08  # a carry passing this close to the cabinet's footprint goes over it
 
 # Phase table columns: ref (0 live target, 1 target latched at skill start, 2 EE at phase
 # start), offset xyz, absolute z (nan: none), absolute x (nan: none), gripper, speed, tolerance,
-# min steps, max steps, orientation (0 top-down at yaw, 1 drawer pinch), grasp check,
+# min steps, max steps, orientation (0 top-down at yaw, 1 drawer pinch, 2 drawer pinch after
+# re-homing the wrist), grasp check,
 # held-object z (add the held object's half-height and hang), slide out of the cabinet, z floor
 # (the waypoint is at least this high; -1: none), timeout advances (1) instead of failing (0).
 _NAN = float("nan")
@@ -73,14 +84,14 @@ _PHASES = {
     ],
     "place": [
         (0, 0, 0, 0.0, LIFT_Z, _NAN, -1, FAST, 0.012, 0, 100, 0, 0, 0, 0, -1, 0),  # above
-        (0, 0, 0, 0.04, _NAN, _NAN, -1, FAST * 0.6, 0.008, 0, 60, 0, 0, 1, 0, -1, 0),  # down
+        (0, 0, 0, 0.04, _NAN, _NAN, -1, FAST * 0.6, 0.008, 0, 40, 0, 0, 1, 0, -1, 1),  # down (onto what's there)
         (0, 0, 0, PLACE_GAP, _NAN, _NAN, -1, SLOW, 0.004, 4, 30, 0, 0, 1, 0, -1, 1),  # last cm, settle
         (2, 0, 0, 0, _NAN, _NAN, RELEASE, SLOW, 1.0, 10, 11, 0, 0, 0, 0, -1, 0),  # open a little: a cage
         (2, 0, 0, 0.04, _NAN, _NAN, RELEASE, SLOW * 0.6, 0.01, 0, 30, 0, 0, 0, 0, -1, 0),  # up, slowly
         (2, 0, 0, 0.0, LIFT_Z, _NAN, 1, FAST, 0.02, 0, 60, 0, 0, 0, 0, -1, 0),  # retreat
     ],
     "open_drawer": [
-        (0, -_D, 0, _D, _NAN, _NAN, HALF_OPEN, FAST, 0.01, 0, 100, 1, 0, 0, 0, -1, 0),  # behind the bar
+        (0, -_D, 0, _D, _NAN, _NAN, HALF_OPEN, FAST, 0.01, 0, 100, 2, 0, 0, 0, -1, 0),  # behind the bar
         (0, 0, 0, 0, _NAN, _NAN, HALF_OPEN, SLOW, 0.004, 2, 60, 1, 0, 0, 0, -1, 0),  # onto it
         (1, 0, 0, 0, _NAN, _NAN, -1, SLOW, 1.0, 8, 9, 1, 1, 0, 0, -1, 0),  # pinch
         (0, 0, 0, 0, _NAN, HANDLE_X_CLOSED - DRAWER_OPEN_TO, -1, PULL, 0.006, 0, 100, 1, 0, 0, 0, -1, 0),  # pull
@@ -88,7 +99,7 @@ _PHASES = {
         (2, -_D, 0, _D, _NAN, _NAN, HALF_OPEN, FAST, 0.015, 0, 40, 1, 0, 0, 0, -1, 0),  # back off
     ],
     "close_drawer": [
-        (0, -_D, 0, _D, _NAN, _NAN, HALF_OPEN, FAST, 0.01, 0, 100, 1, 0, 0, 0, -1, 0),
+        (0, -_D, 0, _D, _NAN, _NAN, HALF_OPEN, FAST, 0.01, 0, 100, 2, 0, 0, 0, -1, 0),
         (0, 0, 0, 0, _NAN, _NAN, HALF_OPEN, SLOW, 0.004, 2, 60, 1, 0, 0, 0, -1, 0),
         (1, 0, 0, 0, _NAN, _NAN, -1, SLOW, 1.0, 6, 7, 1, 0, 0, 0, -1, 0),  # pinch (pushing works without)
         (0, 0, 0, 0, _NAN, HANDLE_X_CLOSED + 0.008, -1, PULL, 0.006, 0, 100, 1, 0, 0, 0, -1, 0),  # push
@@ -113,6 +124,23 @@ def top_down(yaw):
     y = jnp.stack([c, s, z], -1)
     zz = jnp.stack([z, z, -jnp.ones_like(c)], -1)
     return jnp.stack([x, y, zz], -1)
+
+
+def azimuth(pos):
+    """[B] bearing of points [B, 3] from the arm's base (at the world origin) about z."""
+    return jnp.arctan2(pos[:, 1], pos[:, 0])
+
+
+def centred_yaw(pos):
+    """[B] top-down yaw over pos at which joint 7 sits mid-range. With joints 3 and 5 near home
+    the hand's yaw is azimuth - (q7 - HOME_Q7) (HOME's hand yaws 0 over azimuth 0), so joint 7
+    stays centred only if the yaw follows the azimuth: a yaw fixed in the world runs it into its
+    limit (+-2.9 rad) when the arm swings across the table."""
+    return azimuth(pos) + HOME_Q7
+
+
+def _wrap(a, period):
+    return jnp.mod(a + period / 2, period) - period / 2
 
 
 _R = 1 / math.sqrt(2)
@@ -144,7 +172,26 @@ def skill_init(batch: int) -> SkillState:
                       done=jnp.zeros((batch,), bool), failed=jnp.zeros((batch,), bool))
 
 
-def _waypoint(row, state, target):
+def _cabinet_dist(xy):
+    """[..., ] distance of points [..., 2] from the cabinet's footprint (0 inside)."""
+    c, h = np.asarray(C.CABINET_POS[:2]), np.asarray(C.CABINET_HALF[:2])
+    d = jnp.maximum(jnp.abs(xy - c) - h, 0.0)
+    return jnp.linalg.norm(d, axis=-1)
+
+
+def _over_cabinet(wp, state, ee_pos):
+    """A carry at an absolute height whose path passes the cabinet goes over its top: the
+    waypoint rises to CABINET_CLEAR_Z, and, from a start clear of the cabinet, the EE climbs in
+    place before it moves (a held object swept at LIFT_Z hits the cabinet's top edge)."""
+    s = jnp.linspace(0.0, 1.0, 9)[None, :, None]
+    path = state.origin[:, None, :2] + s * (wp[:, None, :2] - state.origin[:, None, :2])
+    near = jnp.min(_cabinet_dist(path), axis=1) < CABINET_MARGIN
+    wp = wp.at[:, 2].set(jnp.where(near, jnp.maximum(wp[:, 2], CABINET_CLEAR_Z), wp[:, 2]))
+    climb = near & (_cabinet_dist(state.origin[:, :2]) > CABINET_MARGIN) & (ee_pos[:, 2] < CABINET_CLEAR_Z - 0.03)
+    return wp.at[:, :2].set(jnp.where(climb[:, None], state.origin[:, :2], wp[:, :2]))
+
+
+def _waypoint(row, state, target, ee_pos):
     ref = row[:, 0:1]
     base = jnp.where(ref == 0, target, jnp.where(ref == 1, state.anchor, state.origin))
     wp = base + row[:, 1:4]
@@ -155,6 +202,7 @@ def _waypoint(row, state, target):
              (state.anchor[:, 0] > CABINET_FRONT_X - 0.12)
     out = (row[:, 14] > 0) & in_cab
     wp = wp.at[:, 0].set(jnp.where(out, jnp.minimum(wp[:, 0], CABINET_FRONT_X - OUT_OF_CABINET), wp[:, 0]))
+    wp = jnp.where(row[:, 4:5] > -1e2, _over_cabinet(wp, state, ee_pos), wp)
     return wp.at[:, 2].max(row[:, 15])
 
 
@@ -187,22 +235,32 @@ def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_w
     start = jnp.asarray(start, bool)
     yaw = jnp.zeros((B,), jnp.float32) if yaw is None else jnp.asarray(yaw, jnp.float32)
     new_skill = jnp.where(start, jnp.asarray(skill, jnp.int32), state.skill)
-    is_pick = start & (new_skill == PICK)
-    # The fingers are symmetric: of yaw and yaw + pi take the one nearer the hand's current yaw
-    # (spinning the wrist half a turn runs joint 7 into its limit).
-    now = jnp.arctan2(ee_rot[:, 1, 1], ee_rot[:, 0, 1])
-    yaw = now + jnp.mod(yaw - now + jnp.pi / 2, jnp.pi) - jnp.pi / 2
+    # The fingers are symmetric: of yaw and yaw + pi take the one that leaves joint 7 nearer
+    # mid-range over the target. From a drawer skill's pitched, twisted wrist (joints 3 and 5 far
+    # from HOME, where centred_yaw does not hold) take the one nearest the hand's yaw turned by
+    # the arm's swing: joint 7 then stays about where it is (mid-range after a drawer skill).
+    now = jnp.arctan2(ee_rot[:, 1, 1], ee_rot[:, 0, 1]) + _wrap(azimuth(target) - azimuth(ee_pos), 2 * jnp.pi)
+    centre = jnp.where(ee_rot[:, 2, 2] < -0.95, centred_yaw(target), now)
+    yaw = centre + _wrap(yaw - centre, jnp.pi)
+    # A place turns the held object with the arm's swing, so joint 7 holds still while carrying.
+    carry_yaw = state.yaw + _wrap(azimuth(target) - azimuth(ee_pos), 2 * jnp.pi)
+    yaw = jnp.where(new_skill == PICK, yaw, carry_yaw)
     state = state.replace(
         skill=new_skill, phase=jnp.where(start, 0, state.phase), t=jnp.where(start, 0, state.t),
         anchor=jnp.where(start[:, None], target, state.anchor),
         origin=jnp.where(start[:, None], ee_pos, state.origin),
-        yaw=jnp.where(is_pick, yaw, state.yaw),
+        yaw=jnp.where(start & ((new_skill == PICK) | (new_skill == PLACE)), yaw, state.yaw),
         done=jnp.where(start, False, state.done), failed=jnp.where(start, False, state.failed))
     feats = features(state, ee_pos, ee_rot, finger_width) if with_features else None
     row = jnp.asarray(_TABLE)[state.skill, state.phase]  # [B, 17]
-    wp = _waypoint(row, state, target)
-    r_des = jnp.where(row[:, 11, None, None] > 0, jnp.asarray(DRAWER_ROT)[None], top_down(state.yaw))
+    wp = _waypoint(row, state, target, ee_pos)
     err = wp - ee_pos
+    # Orientation 2 (a drawer approach): the wrist goes back to HOME's (joint 7 at HOME_Q7) until
+    # near the waypoint, then pitches into the pinch, as it does from HOME; straight from a
+    # top-down wrist far from HOME the turn ran joints 6 and 7 into their limits.
+    rehome = (row[:, 11] == 2) & (jnp.linalg.norm(err, axis=-1) > REHOME_DIST)
+    yaw_now = jnp.where(rehome, azimuth(ee_pos), state.yaw)
+    r_des = jnp.where(((row[:, 11] > 0) & ~rehome)[:, None, None], jnp.asarray(DRAWER_ROT)[None], top_down(yaw_now))
     rot_err = arm.rotation_error(r_des, ee_rot)
     step = GAIN * err
     n = jnp.linalg.norm(step, axis=-1, keepdims=True)
