@@ -206,19 +206,22 @@ def _waypoint(row, state, target, ee_pos):
     return wp.at[:, 2].max(row[:, 15])
 
 
-N_FEATURES = len(SKILLS) + MAX_PHASES + 1 + 9 + 9 + 2 + 3
+N_FEATURES = len(SKILLS) + MAX_PHASES + 1 + 9 + 9 + 2 + 3 + 3 + 9
 
 
-def features(state: SkillState, ee_pos, ee_rot, finger_width):
+def features(state: SkillState, ee_pos, ee_rot, finger_width, subgoal, r_des):
     """What a learned motor head sees of a running skill [B, N_FEATURES]: the skill and phase
     (one-hot), time in phase, anchor / origin relative to the EE and the EE position, the hand's
-    rotation, the grasp yaw, finger gap and the held object's size and hang."""
+    rotation, the grasp yaw, finger gap and the held object's size and hang, and the phase's
+    subgoal: its waypoint relative to the EE and the hand orientation it asks for. The head
+    still has to turn these into a bounded, well-timed motion and gripper command."""
     B = ee_pos.shape[0]
     return jnp.concatenate([
         jax.nn.one_hot(state.skill, len(SKILLS)), jax.nn.one_hot(state.phase, MAX_PHASES),
         (jnp.minimum(state.t, 40) / 40.0)[:, None], state.anchor - ee_pos, state.origin - ee_pos, ee_pos,
         ee_rot.reshape(B, 9), jnp.stack([jnp.cos(state.yaw), jnp.sin(state.yaw)], -1),
-        jnp.stack([finger_width / 0.08, state.held_half / 0.04, 10.0 * state.held_dz], -1)], -1)
+        jnp.stack([finger_width / 0.08, state.held_half / 0.04, 10.0 * state.held_dz], -1),
+        10.0 * subgoal, r_des.reshape(B, 9)], -1)
 
 
 def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_width, yaw=None,
@@ -251,7 +254,6 @@ def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_w
         origin=jnp.where(start[:, None], ee_pos, state.origin),
         yaw=jnp.where(start & ((new_skill == PICK) | (new_skill == PLACE)), yaw, state.yaw),
         done=jnp.where(start, False, state.done), failed=jnp.where(start, False, state.failed))
-    feats = features(state, ee_pos, ee_rot, finger_width) if with_features else None
     row = jnp.asarray(_TABLE)[state.skill, state.phase]  # [B, 17]
     wp = _waypoint(row, state, target, ee_pos)
     err = wp - ee_pos
@@ -262,6 +264,7 @@ def skill_step(state: SkillState, skill, target, start, ee_pos, ee_rot, finger_w
     yaw_now = jnp.where(rehome, azimuth(ee_pos), state.yaw)
     r_des = jnp.where(((row[:, 11] > 0) & ~rehome)[:, None, None], jnp.asarray(DRAWER_ROT)[None], top_down(yaw_now))
     rot_err = arm.rotation_error(r_des, ee_rot)
+    feats = features(state, ee_pos, ee_rot, finger_width, err, r_des) if with_features else None
     step = GAIN * err
     n = jnp.linalg.norm(step, axis=-1, keepdims=True)
     step = step * jnp.minimum(1.0, row[:, 7:8] / jnp.maximum(n, 1e-9))
