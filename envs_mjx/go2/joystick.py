@@ -1,6 +1,6 @@
 """Go2 joystick task on flat ground: track body-frame (vx, vy, yaw rate) commands. Brax ``Env`` API.
 
-The training ground for the learned locomotion policy (executors/go2_policy). Written against
+The training ground for the learned locomotion policy (executors/locomotion). Written against
 ``brax.envs.base.Env`` with MJX underneath (as mujoco_playground's MjxEnv does), so brax PPO and its
 wrappers (episode, auto-reset, domain randomisation) run it unchanged.
 
@@ -8,7 +8,7 @@ wrappers (episode, auto-reset, domain randomisation) run it unchanged.
   robot the navigation world steps. Training may use a coarser physics step (``sim_dt``) and
   floor-only contacts (``contacts="floor"``: no leg-leg pairs) for throughput; the policy is
   evaluated on the navigation world's model (0.002 s step, every contact) by
-  ``executors.go2_policy.evaluate``.
+  ``executors.locomotion.evaluate``.
 - Actions: joint-position targets ``home + action_scale * a``, a in [-1, 1]^12 in actuator order,
   held for ``ctrl_dt`` (50 Hz).
 - Policy observation (``policy_obs``): computed from qpos / qvel alone (+ the command, and the last

@@ -1,6 +1,6 @@
 """The Go2's proprioceptive observation from qpos / qvel alone: pure JAX, any leading batch shape,
 no brax. The joystick task (envs_mjx.go2.joystick) trains on it and the shipped policy
-(executors.go2_policy.policy) reads it inside the rollout segment on both backends."""
+(executors.locomotion.policy) reads it inside the rollout segment on both backends."""
 
 from __future__ import annotations
 

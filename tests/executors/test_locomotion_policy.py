@@ -11,8 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from executors.go2_policy import brax_compat
-from executors.go2_policy.policy import DEFAULT_PARAMS, Go2Policy, load_params, sha256
+from executors.locomotion import brax_compat
+from executors.locomotion.policy import DEFAULT_PARAMS, Go2Policy, load_params, sha256
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -31,7 +31,7 @@ def test_shim_restores_the_removed_jax_functions_on_brax_pmap_axis():
 
 def test_orbax_stub_lets_brax_ppo_import_without_orbax():
     code = ("import sys; sys.modules['tensorstore'] = None\n"
-            "from executors.go2_policy import brax_compat\n"
+            "from executors.locomotion import brax_compat\n"
             "assert brax_compat.stub_orbax_if_missing()\n"
             "import brax.training.agents.ppo.train\n"
             "import orbax.checkpoint as ocp\n"
@@ -103,7 +103,7 @@ def test_golden_output():
 @pytest.mark.slow
 def test_train_smoke_writes_policy_curve_and_checkpoints_and_resumes(tmp_path):
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
-    run = lambda *a: subprocess.run([sys.executable, "-m", "executors.go2_policy.train", "--smoke", "--no-bar",  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "executors.locomotion.train", "--smoke", "--no-bar",  # noqa: E731
                                      "--out", str(tmp_path), *a], cwd=ROOT, env=env, capture_output=True,
                                     text=True, timeout=600)
     out = run()
@@ -124,7 +124,7 @@ def test_train_smoke_writes_policy_curve_and_checkpoints_and_resumes(tmp_path):
 
 @pytest.mark.slow
 def test_evaluate_both_backends_agree_on_a_short_horizon(tmp_path):
-    from executors.go2_policy import evaluate
+    from executors.locomotion import evaluate
     assert evaluate.main(["--backend", "both", "--episodes", "2", "--seconds", "1", "--out", str(tmp_path)]) == 0
     r = {b: json.loads((tmp_path / f"eval_{b}.json").read_text()) for b in ("mjx", "mujoco")}
     for b in r.values():

@@ -7,7 +7,7 @@ normaliser folded in, and the action is the mean of the tanh-Gaussian (tanh of t
 It was trained without the last action in its observation, so it keeps no state.
 
 Parameters are a msgpack file (numpy arrays) with a JSON sidecar holding its training record and
-sha256 digest; both ship in ``executors/go2_policy/params/``.
+sha256 digest; both ship in ``executors/locomotion/params/``.
 """
 
 from __future__ import annotations

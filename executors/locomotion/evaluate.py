@@ -1,7 +1,7 @@
 """Velocity tracking and falls of the Go2 policy under random NaVILA command sequences.
 
-    python -m executors.go2_policy.evaluate --backend mjx --episodes 1000 --out runs/go2_eval
-    python -m executors.go2_policy.evaluate --backend mujoco --episodes 100
+    python -m executors.locomotion.evaluate --backend mjx --episodes 1000 --out runs/go2_eval
+    python -m executors.locomotion.evaluate --backend mujoco --episodes 100
 
 Each episode starts at the home pose (random heading) and follows uniformly drawn NaVILA mid-level
 actions, each held for its NaVILA duration (0.5 / 1 / 1.5 s) at its NaVILA command (0.5 m/s
@@ -170,7 +170,7 @@ def metrics(rec: np.ndarray, actions: np.ndarray, cmds_step: np.ndarray, steps_p
 def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Path | None = None,
              nthread: int | None = None, chunk: int = 100) -> tuple[dict, np.ndarray, np.ndarray]:
     from envs_mjx.go2 import constants as C
-    from executors.go2_policy.policy import DEFAULT_PARAMS, Go2Policy
+    from executors.locomotion.policy import DEFAULT_PARAMS, Go2Policy
     policy = Go2Policy(params or DEFAULT_PARAMS)
     spt = int(round(C.TICK_S / C.CONTROL_DT))
     ticks = int(round(seconds / C.TICK_S))

@@ -2,8 +2,8 @@
 
 - ``base`` body: velocity servos on world-frame x / y / yaw joints, so the command is rotated by
   the current yaw.
-- ``go2`` body: the learned PPO policy shipped in ``executors/go2_policy/params``
-  (``executors.go2_policy.policy.Go2Policy``: 12 joint-position targets at 50 Hz from qpos/qvel and
+- ``go2`` body: the learned PPO policy shipped in ``executors/locomotion/params``
+  (``executors.locomotion.policy.Go2Policy``: 12 joint-position targets at 50 Hz from qpos/qvel and
   the command). ``go2-stance`` holds the Menagerie home pose instead (the robot stands and never
   walks: for throughput work); a path to another ``.msgpack`` policy file loads that policy.
 """
@@ -50,7 +50,7 @@ def for_body(body: str, model, locomotion: str = ""):
         return BaseServo()
     if name == "go2-stance":
         return Go2Stance(model.key("home").ctrl)
-    from executors.go2_policy.policy import DEFAULT_PARAMS, Go2Policy
+    from executors.locomotion.policy import DEFAULT_PARAMS, Go2Policy
     if name == "go2-ppo":
         return Go2Policy(DEFAULT_PARAMS)
     if Path(name).suffix == ".msgpack" and Path(name).is_file():

@@ -1,7 +1,7 @@
 """Train the Go2 joystick policy with brax PPO in MJX.
 
-    python -m executors.go2_policy.train --out runs/go2_policy [--time-budget-s 420] [--resume]
-    python -m executors.go2_policy.train --smoke          # tiny CPU config, well under 2 minutes
+    python -m executors.locomotion.train --out runs/go2_locomotion [--time-budget-s 420] [--resume]
+    python -m executors.locomotion.train --smoke          # tiny CPU config, well under 2 minutes
 
 Writes into --out: orbax checkpoints (brax's, at every progress point) under checkpoints/run<k>/,
 the exported actor (params.msgpack + params.json, refreshed at every progress point, so a killed
@@ -160,7 +160,7 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
 def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s: float | None = None,
           show_bar: bool = True, checkpoints: str = "orbax") -> dict:
     t0 = time.time()
-    from executors.go2_policy import brax_compat  # before brax.training
+    from executors.locomotion import brax_compat  # before brax.training
     if checkpoints == "none":
         brax_compat.stub_orbax_if_missing()
     elif checkpoints != "orbax":
@@ -170,7 +170,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     from brax.training.agents.ppo import train as ppo
 
     from envs_mjx.go2.joystick import Go2Joystick, randomize
-    from executors.go2_policy.policy import from_brax, save_params
+    from executors.locomotion.policy import from_brax, save_params
 
     out.mkdir(parents=True, exist_ok=True)
     ckpt_root = out / "checkpoints"
@@ -271,7 +271,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
 def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
     """Copy a run's exported actor into the package (params/go2_joystick.msgpack + .json), its
     sidecar extended with the run's training record."""
-    from executors.go2_policy.policy import DEFAULT_PARAMS, load_params, save_params
+    from executors.locomotion.policy import DEFAULT_PARAMS, load_params, save_params
     dest = dest or DEFAULT_PARAMS
     params, meta = load_params(run_dir / "params.msgpack")
     info = json.loads((run_dir / "train_info.json").read_text()) if (run_dir / "train_info.json").exists() else {}
@@ -284,7 +284,7 @@ def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("runs/go2_policy"))
+    ap.add_argument("--out", type=Path, default=Path("runs/go2_locomotion"))
     ap.add_argument("--smoke", action="store_true", help="tiny CPU config (tests)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--time-budget-s", type=float, default=None)

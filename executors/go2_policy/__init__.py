@@ -1,1 +1,0 @@
-"""Learned Go2 locomotion: joystick PPO policy (train / evaluate / inference)."""
