@@ -1,7 +1,8 @@
 """Everything between two decision boundaries of the Panda world, for the whole batch.
 
 A segment is DECISION_STEPS control steps (20 Hz) in ticks of TICK_STEPS: at each tick the
-agent-view camera is cast; at each control step the executor reads the tick's frame and the
+agent-view camera is cast; at each control step the executor reads the tick's frame (told
+whether it is new, so it looks at it once) and the
 arm's joint positions and emits a 7-D action, ``executors.arm.ArmIK`` turns it into joint
 targets, and physics holds them for ``nsub`` steps.
 
@@ -67,7 +68,7 @@ def _mjx_program(env, executor, ik):
 
             def control(c, j):
                 d, es = c
-                es, action = executor.act(es, Frames(seg, depth, d.qpos[:, :PROPRIO]), query,
+                es, action = executor.act(es, Frames(seg, depth, d.qpos[:, :PROPRIO], j == 0), query,
                                           first_tick_only(ctx, k * C.TICK_STEPS + j), k)
                 u = ik.ctrl(action, d.qpos, d.qvel)
                 # finished instances step on (cheaper than masking): the host keeps their state
@@ -86,9 +87,9 @@ def _mjx_program(env, executor, ik):
 
 
 def _c_program(env, executor, ik):
-    def control(es, seg, depth, qpos, qvel, query, ctx):
+    def control(es, seg, depth, qpos, qvel, query, ctx, fresh):
         TRACES["count"] += 1
-        es, action = executor.act(es, Frames(seg, depth, qpos[:, :PROPRIO]), query, ctx)
+        es, action = executor.act(es, Frames(seg, depth, qpos[:, :PROPRIO], fresh), query, ctx)
         return es, ik.ctrl(action, qpos, qvel)
 
     def ee(qpos):
@@ -127,7 +128,7 @@ class CArmSegment:
         for k in range(TICKS):
             for j in range(C.TICK_STEPS):
                 es, u = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
-                                      first_tick_only(ctx, k * C.TICK_STEPS + j))
+                                      first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0))
                 state = phys.step(state, np.asarray(u), env.nsub, active)
             seg, depth, gid = env.frames_host(state, active)
             skills.append(np.asarray(es.skill.skill))

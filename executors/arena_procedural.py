@@ -160,14 +160,19 @@ class ArenaProcedural:
 
     # ---- pure JAX ---------------------------------------------------------------------------
     def perceive(self, s: ArenaState, frames: Frames, refresh) -> ArenaState:
+        """Back-project the frame: per semantic code its pixel count, centroid, top and principal
+        axis in the table plane (one pass of segment sums over the pixels)."""
         seg = frames.segmentation.reshape(frames.segmentation.shape[0], -1)
         pts = self._cam + frames.depth.reshape(seg.shape)[..., None] * self._rays  # [B, HW, 3]
-        onehot = jax.nn.one_hot(jnp.clip(seg, 0, N_CODES - 1), N_CODES) * (seg >= 0)[..., None]
-        n = onehot.sum(1)  # [B, N_CODES]
-        cen = jnp.einsum("bpc,bpk->bck", onehot, pts) / jnp.maximum(n, 1)[..., None]
-        top = jnp.max(jnp.where(onehot > 0, pts[..., 2:3], -1.0), axis=1)
-        x, y = pts[..., 0], pts[..., 1]
-        m2 = jnp.einsum("bpc,bpk->bck", onehot, jnp.stack([x * x, y * y, x * y], -1)) / jnp.maximum(n, 1)[..., None]
+        code, w = jnp.clip(seg, 0, N_CODES - 1), (seg >= 0).astype(pts.dtype)
+        x, y, z = pts[..., 0], pts[..., 1], pts[..., 2]
+        vals = w[..., None] * jnp.stack([jnp.ones_like(x), x, y, z, x * x, y * y, x * y], -1)
+        sums = jax.vmap(lambda v, c: jax.ops.segment_sum(v, c, N_CODES))(vals, code)  # [B, N_CODES, 7]
+        n = sums[..., 0]
+        mean = sums[..., 1:] / jnp.maximum(n, 1)[..., None]
+        cen, m2 = mean[..., :3], mean[..., 3:]
+        top = jax.vmap(lambda v, c: jax.ops.segment_max(v, c, N_CODES))(jnp.where(seg >= 0, z, -1.0), code)
+        top = jnp.maximum(top, -1.0)
         cxx, cyy = m2[..., 0] - cen[..., 0] ** 2, m2[..., 1] - cen[..., 1] ** 2
         cxy = m2[..., 2] - cen[..., 0] * cen[..., 1]
         axis = 0.5 * jnp.arctan2(2 * cxy, cxx - cyy)  # principal axis of the points in the table plane
@@ -175,6 +180,13 @@ class ArenaProcedural:
         seen = jnp.where(refresh[:, None], False, s.seen)
         return s.replace(seen=seen | vis, centroid=jnp.where(vis[..., None], cen, s.centroid),
                          top=jnp.where(vis, top, s.top), axis=jnp.where(vis, axis, s.axis))
+
+    def _look(self, s: ArenaState, frames: Frames, refresh) -> ArenaState:
+        """perceive a new frame; a frame seen at the step before changes nothing (perceive is
+        idempotent on it), so it is skipped."""
+        if frames.fresh is None:
+            return self.perceive(s, frames, refresh)
+        return jax.lax.cond(frames.fresh, lambda st: self.perceive(st, frames, refresh), lambda st: st, s)
 
     def _target(self, s: ArenaState, op, query, ee_pos, draws):
         skill, code, kind = op[:, 0], op[:, 1], op[:, 2]
@@ -225,7 +237,7 @@ class ArenaProcedural:
         restart = ctx.new_query
         s = s.replace(op=jnp.where(restart, 0, s.op), started=s.started & ~restart,
                       stopped=s.stopped & ~restart, failed=s.failed & ~restart, wait=jnp.where(restart, 0, s.wait))
-        s = self.perceive(s, frames, ctx.refresh)
+        s = self._look(s, frames, ctx.refresh)
         key, draws = jax.vmap(_draws)(s.key)
         ee_pos, ee_rot = arm.ee_pose(frames.proprio)
         width = arm.finger_width(frames.proprio)

@@ -37,12 +37,15 @@ def command(action):
 
 @struct.dataclass
 class Frames:
-    """What the executor is given at one tick. seg/depth: [B, H, W]; proprio: the arm's joint
-    positions [B, n] (manipulation; None for navigation, whose executor sees only its camera)."""
+    """What the executor is given at one control step. seg/depth: [B, H, W]; proprio: the arm's
+    joint positions [B, n] (manipulation; None for navigation, whose executor sees only its camera);
+    fresh: a scalar bool, whether seg/depth are a new frame (False: the frame the executor was
+    given at the step before, which it need not look at again); None: treat every frame as new."""
 
     segmentation: jnp.ndarray
     depth: jnp.ndarray
     proprio: jnp.ndarray | None = None
+    fresh: jnp.ndarray | None = None
 
 
 @struct.dataclass

@@ -65,9 +65,9 @@ def collect(instances: list[dict], steps: int, show_bar: bool = True, learner: t
     query = {k: jnp.asarray(np.stack([r[k] for r in rows])) for k in rows[0]}
 
     @jax.jit
-    def step(es, seg, depth, qpos, qvel, first):
+    def step(es, seg, depth, qpos, qvel, first, fresh):
         ctx = Context(refresh=jnp.full(B, first), new_query=jnp.full(B, first), n_frames=jnp.full(B, 4, jnp.int32))
-        es, action, feats, driving, scripted = ex.act_features(es, Frames(seg, depth, qpos[:, :9]), query, ctx)
+        es, action, feats, driving, scripted = ex.act_features(es, Frames(seg, depth, qpos[:, :9], fresh), query, ctx)
         return es, ik.ctrl(action, qpos, qvel), scripted, feats, driving
 
     state = env.init()
@@ -78,7 +78,7 @@ def collect(instances: list[dict], steps: int, show_bar: bool = True, learner: t
     for t in tqdm(range(steps), desc=desc, unit="step", disable=not show_bar, file=sys.stderr):
         if t % C.TICK_STEPS == 0 and t:
             seg, depth, _ = env.frames_host(state)
-        es, u, a, f, d = step(es, seg, depth, phys.qpos(state), phys.qvel(state), t == 0)
+        es, u, a, f, d = step(es, seg, depth, phys.qpos(state), phys.qvel(state), t == 0, t % C.TICK_STEPS == 0)
         d = np.asarray(d)
         feats.append(np.asarray(f)[d])
         acts.append(np.asarray(a)[d])

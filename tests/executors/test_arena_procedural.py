@@ -54,6 +54,32 @@ def test_perceived_pick_targets_are_near_the_objects():
     assert np.mean(errs) < 0.008 and np.max(errs) < 0.025, np.round(np.max(errs, 1), 3)
 
 
+def test_perception_matches_per_object_means_and_looks_once_at_a_frame():
+    insts = suite.load("arena-lh-l2")["instances"][:3]
+    env = PandaBatch(BatchConfig(width=32, height=24), insts)
+    seg, depth, _ = env.frames_host(env.init())
+    env.close()
+    ex = ArenaProcedural(replace(LEVELS["high"], width=32, height=24))
+    fr = Frames(jnp.asarray(seg), jnp.asarray(depth))
+    s0 = ex.init(len(insts), 0)
+    s = ex.perceive(s0, fr, jnp.zeros(len(insts), bool))
+    pts = np.asarray(ex._cam) + np.asarray(depth).reshape(len(insts), -1, 1) * np.asarray(ex._rays)
+    flat = np.asarray(seg).reshape(len(insts), -1)
+    for b in range(len(insts)):
+        for code in np.unique(flat[b][flat[b] >= 0]):
+            m = flat[b] == code
+            np.testing.assert_allclose(np.asarray(s.centroid[b, code]), pts[b, m].mean(0), atol=1e-4)
+            np.testing.assert_allclose(float(s.top[b, code]), pts[b, m, 2].max(), atol=1e-5)
+            assert bool(s.seen[b, code])
+    assert int(np.asarray(s.seen).sum()) == sum(len(np.unique(f[f >= 0])) for f in flat)
+    # a frame flagged as seen before is not looked at again; a fresh one is
+    look = jax.jit(lambda st, f: ex._look(st, f, jnp.zeros(len(insts), bool)))
+    same = look(s0, fr.replace(fresh=jnp.asarray(False)))
+    assert not bool(np.asarray(same.seen).any())
+    again = look(s0, fr.replace(fresh=jnp.asarray(True)))
+    np.testing.assert_array_equal(np.asarray(again.seen), np.asarray(s.seen))
+
+
 def _run(inst, executor, text, decisions):
     """Roll one instance with a fixed query on the C engine: (qpos, stopped, failed) at the end."""
     env = PandaBatch(BatchConfig(), [inst])
