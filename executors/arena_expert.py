@@ -9,12 +9,9 @@ from the qpos afterwards).
 
     python -m executors.arena_expert --suite arena-lh-l1 --split test [--backend mujoco] [--out r.json]
 
-Measured (C engine, all 50 instances, 2-core CPU): L1 56 % success with 99 % of stages reached,
-L2 16 % (70 % of stages), ~10 s per suite. Nearly every L1 loss is a sphere or lying capsule that
-rolls off a plate or block top after a clean release: the object geoms have condim 3, so their
-declared rolling friction (0.003) is ignored and any residual spin persists. With condim 6 on the
-object geoms (not changed here; world.py belongs to the world) the same expert measured L1 90 %,
-L2 56 %. L2's other losses: close_drawer approaches that time out and grasps in the open drawer.
+Measured (C engine, test split, 2-core CPU; docs/results.md): L1 92.5 % success (97.9 % of
+stages), L2 92.5 % (94.6 %). The losses left on L2 are long objects lying along x in the drawer,
+which snag on the cabinet's face as they are lifted out.
 
 Limits: a failed skill is retried from its pick (MAX_RETRIES times), then the instance stops; a
 "take it out" goal without a destination puts the object on the nearest free table spot.
