@@ -102,8 +102,11 @@ def run(args) -> dict:
         t0 = time.perf_counter()
         restart = Restart(rdir, acfg, rcfg, initial, agents, memory)
         best = restart.run()
-        # held-out test, after selection and outside everything the agents see
-        test_cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.test_repeats))
+        # held-out test, after selection and outside everything the agents see; with the
+        # evaluation's own seed (as the Single VLA and Initial Harness are tested), so that the
+        # restarts' test figures differ only by the harness each selected, on the same rollouts
+        test_cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.test_repeats,
+                                                               seed=args.seed))
         sel_dir = rdir / "test" / f"c{best['index']:02d}"
         if not (sel_dir / "results.json").exists():
             evaluate_candidates(test_cfg, {"selected": restart.source_path(best)}, {"selected": sel_dir},
@@ -111,7 +114,8 @@ def run(args) -> dict:
         res = json.loads((sel_dir / "results.json").read_text())
         others = [n for n in restart.graph.evaluated() if not (rdir / "test" / f"all_c{n['index']:02d}" / "results.json").exists()]
         if others and args.report_test_repeats > 0:
-            cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.report_test_repeats))
+            cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.report_test_repeats,
+                                                              seed=args.seed))
             evaluate_candidates(cfg, {f"c{n['index']:02d}": restart.source_path(n) for n in others},
                                 {f"c{n['index']:02d}": rdir / "test" / f"all_c{n['index']:02d}" for n in others},
                                 show_progress=False)
