@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 
 from bench.common import median, now, prepare_jax
+from envs_mjx.panda import constants as C
 
 
 def _numeric(m: mujoco.MjModel, name: str, value: float) -> None:
@@ -33,7 +34,6 @@ def _numeric(m: mujoco.MjModel, name: str, value: float) -> None:
 
 def _object_condim(dim: int, kinds=("box", "sphere", "capsule")):
     def apply(m, slots):
-        from envs_mjx.panda import constants as C
         for (slot, kind), g in zip(C.OBJECT_SLOTS, slots.object_geom):
             if kind in kinds:
                 m.geom_condim[g] = dim
@@ -50,7 +50,7 @@ def _no_box_box(m, slots):
     box = mujoco.mjtGeom.mjGEOM_BOX
     for g in range(m.ngeom):  # objects keep their pairs with everything that is not a box
         if m.geom_type[g] == box and g not in slots.object_geom:
-            m.geom_conaffinity[g] &= ~2  # BIT_OBJECT
+            m.geom_conaffinity[g] &= ~C.BIT_OBJECT
     for g in slots.object_geom:
         if m.geom_type[g] == box:
             m.geom_contype[g] = 0
@@ -77,7 +77,8 @@ def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> di
     from mujoco import mjx
 
     from adahvla_jax import registry
-    from envs_mjx.panda import constants as C, world
+    from envs_mjx.panda import world
+    from envs_mjx.panda.batch import make_camera
     from envs_mjx.physics import MjxPhysics
 
     base, slots = world.build_model()
@@ -88,7 +89,6 @@ def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> di
     per = [world.instance_arrays(base, slots, pool[b % len(pool)]) for b in range(batch)]
     fields = {k: np.stack([p[0][k] for p in per]) for k in world.LAYOUT_FIELDS}
     qpos0 = np.stack([p[2] for p in per])
-    from envs_mjx.panda.batch import make_camera
     phys = MjxPhysics(m, fields, make_camera(slots, "agentview", 8, 6))
     nsub = max(1, round(C.CONTROL_DT / m.opt.timestep))
     data = jax.jit(phys.init)(phys.model, qpos0)

@@ -276,7 +276,8 @@ def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
     params, meta = load_params(run_dir / "params.msgpack")
     info = json.loads((run_dir / "train_info.json").read_text()) if (run_dir / "train_info.json").exists() else {}
     keep = ("device", "jax", "total_env_steps", "wall_s_total", "wall_s_this_run", "train_sps_median",
-            "overall_sps_this_run", "stopped_early_by_time_budget", "time_budget_s", "checkpoints", "final")
+            "overall_sps_this_run", "stopped_early_by_time_budget", "time_budget_s", "checkpoints", "checkpoint_error",
+            "final")
     meta = {k: v for k, v in meta.items() if k not in ("params_file", "sha256")}
     meta["training"] = {**{k: info.get(k) for k in keep}, "note": note}
     return save_params(dest, params, meta)
