@@ -91,10 +91,13 @@ class ArmWorld:
         holds = bool(P.success(self.qpos[b:b + 1], goals)[0])
         n_stages = len(self.instances[b]["stages"])
         stages = int(self.done[b, :n_stages].sum())
+        now = P.stages_now(self.qpos[b:b + 1], goals)[0, :n_stages]
         path = np.array(self.paths[b])
         metrics = {} if failed else {
             "success": bool(declared and holds), "goal_condition": holds, "declared_complete": declared,
             "stages_done": stages, "stage_fraction": stages / n_stages,
+            # per stage: reached at some point (latched, in order) and still holding at the end
+            "stage_reached": [bool(x) for x in self.done[b, :n_stages]], "stage_holds": [bool(x) for x in now],
             "path_length": float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()) if len(path) > 1 else 0.0}
         return metrics, stages, path
 

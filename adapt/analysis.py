@@ -42,6 +42,11 @@ def rollout_events(doc: dict) -> tuple[list[dict], str]:
     if out["status"] == "failed":
         return events, "harness_error"
     if out["metrics"].get("declared_complete"):
+        reached, holds = m.get("stage_reached"), m.get("stage_holds")
+        if reached and not all(reached[:-1]):  # the plan moved past a stage that never held
+            return events, "stage_skipped"
+        if reached and all(reached) and holds and holds[-1]:  # all done once, an earlier one undone since
+            return events, "stage_undone"
         return events, "premature_completion"
     if last_advance is not None and recovers_after >= 3:
         return events, "lost_after_advance"
@@ -65,20 +70,22 @@ def analyse(evidence_dir: Path | str, tried: set[str] = frozenset(), memory=None
     hypotheses = []
     for sig, n in counts.most_common():
         for rev in CATALOGUE:
-            if rev.signature != sig or rev.name in tried:
+            if sig not in (rev.signature, *rev.also) or rev.name in tried:
                 continue
             prior = memory.support(rev.name, sig) if memory is not None else 0
             hypotheses.append({"revision": rev.name, "signature": sig, "mechanism": rev.mechanism,
                                "hypothesis": rev.hypothesis, "evidence": refs[sig][:5],
                                "expected_effect": rev.expected_effect, "indicator": rev.indicator,
-                               "falsifier": rev.falsifier, "rollouts": n, "memory_support": prior})
+                               "falsifier": rev.falsifier, "rollouts": n, "memory_support": prior,
+                               "secondary": sig != rev.signature})
     for rev in CATALOGUE:  # generic ideas come last, when nothing specific is left
         if rev.signature == "generic" and rev.name not in tried and counts:
             hypotheses.append({"revision": rev.name, "signature": "generic", "mechanism": rev.mechanism,
                                "hypothesis": rev.hypothesis, "evidence": [], "rollouts": 0,
                                "expected_effect": rev.expected_effect, "indicator": rev.indicator,
-                               "falsifier": rev.falsifier, "memory_support": 0})
-    # within a signature, lessons from memory first; signatures by how many rollouts they explain
-    hypotheses.sort(key=lambda h: (-h["rollouts"], -h["memory_support"]))
+                               "falsifier": rev.falsifier, "memory_support": 0, "secondary": False})
+    # signatures by how many rollouts they explain; within one, revisions aimed at it before those
+    # that also address it, then lessons from memory first
+    hypotheses.sort(key=lambda h: (-h["rollouts"], h["secondary"], -h["memory_support"]))
     return {"signature": dominant, "signature_counts": dict(counts), "hypotheses": hypotheses,
             "rollouts": per_rollout}

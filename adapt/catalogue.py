@@ -24,6 +24,7 @@ class Revision:
     indicator: str
     falsifier: str
     edits: tuple  # ((old, new), ...)
+    also: tuple = ()  # further failure signatures it addresses, proposed after those aimed at them
 
 
 CATALOGUE = (
@@ -152,7 +153,7 @@ CATALOGUE += (
                 '                        mechanisms.append("completion_unconfirmed")\n'))),
     Revision(
         name="arm-completion-checks-earlier-stages",
-        signature="premature_completion",
+        signature="stage_undone",
         mechanism="completion",
         tag="rollback",
         hypothesis="Completion checks only the last stage; an earlier placement that a later motion "
@@ -178,14 +179,16 @@ CATALOGUE += (
                 "                            s.index, s.mode, s.retries, s.confirmations = k, \"recover\", 1, 0\n"
                 "                            s.query, refresh, progress = _stage_query(s), True, \"rollback\"\n"
                 "                            mechanisms.append(\"rollback\")\n"
-                "                            break\n"))),
+                "                            break\n")),
+        also=("stage_skipped",)),
     Revision(
         name="arm-progress-confirm-twice",
-        signature="lost_after_advance",
+        signature="stage_skipped",
         mechanism="progress",
         tag="progress_unconfirmed",
         hypothesis="A stage advances on one 'reached' verdict; a wrong verdict hands the VLA the next "
-                   "stage with the last one undone, and the retries that follow cannot fix it.",
+                   "stage with the last one undone, and neither the retries that follow nor the "
+                   "completion check, which looks only at the stages left, can fix it.",
         expected_effect="fewer stages found undone at the end (rollbacks) and fewer retries after an advance",
         indicator="'progress_unconfirmed' logged where the parent advanced",
         falsifier="rollbacks and retries after advances persist",
@@ -194,7 +197,8 @@ CATALOGUE += (
                ('    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n',
                 '    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n'
                 '    if status["reached"] and s.confirmations < p.confirm_boundaries:\n'
-                '        mechanisms.append("progress_unconfirmed")\n'))),
+                '        mechanisms.append("progress_unconfirmed")\n')),
+        also=("lost_after_advance",)),
     Revision(
         name="arm-retry-keeps-memory",
         signature="recover_thrash",

@@ -1,8 +1,10 @@
 """The arena-lh-l1 / arena-lh-l2 suites: 50 long-horizon table-top instances each, a fixed 10/40 split.
 
-In the style of VLA-Arena's Long Horizon levels: L1 chains independent pick-and-place skills
-(any order works); L2 are workflows whose stages depend on each other (open the drawer before
-putting the egg in and close it after; take the mango out of the box before putting the peach in).
+In the style of VLA-Arena's Long Horizon levels: L1 chains 2-3 independent pick-and-place skills
+(any order works); L2 are longer workflows, 3-4 stages with 2-3 objects moved, whose stages depend
+on each other (open the drawer before putting the egg in and close it after; take the mango out of
+the box before putting the peach in). L2 is version 2: version 1 had 2-3 stages with one or two
+objects moved, as many skills as L1, and was no harder for a harness that got its stages right.
 Each instance is a versioned data file entry written by this deterministic generator; loading
 never regenerates, so results stay comparable across generator versions.
 
@@ -25,16 +27,17 @@ DATA = Path(__file__).parent / "data"
 SUITES = ("arena-lh-l1", "arena-lh-l2")
 N_INSTANCES, N_ADAPT = 50, 10
 SEEDS = {"arena-lh-l1": 2027, "arena-lh-l2": 3027}
+VERSIONS = {"arena-lh-l1": 1, "arena-lh-l2": 2}
 
 
 def version(name: str) -> str:
-    return f"{name}/1"
+    return f"{name}/{VERSIONS[name]}"
 
 
 def suite_file(name: str) -> Path:
     if name not in SUITES:
         raise ValueError(f"unknown suite {name!r}; known: {', '.join(SUITES)}")
-    return DATA / f"{name.replace('-', '_')}_v1.json"
+    return DATA / f"{name.replace('-', '_')}_v{VERSIONS[name]}.json"
 
 
 def _lying_quat(yaw: float) -> list[float]:
@@ -156,46 +159,48 @@ def _l1(rng, names):
 
 
 def _l2(rng, names):
+    """A 3-4 stage workflow with dependencies; x, y are fruit, b a block, place a table container."""
     kind = ["drawer_in", "drawer_out", "swap", "clear_stack", "chain_drawer"][rng.integers(5)]
     fruit = [o for o in names if not o.endswith("block")]
     blocks = [o for o in names if o.endswith("block")]
     x, y = [str(v) for v in rng.choice(fruit, 2, replace=False)]
+    b = str(blocks[rng.integers(2)])
+    place = ["plate", "bowl", "box"][rng.integers(3)]
     if kind in ("swap", "clear_stack"):  # x starts in a container: it must fit lying down
         fits = [o for o in fruit if _footprint(o, C.FRUIT[o][0])[0] <= 0.06]
         x = str(fits[rng.integers(len(fits))])
         y = str([o for o in fruit if o != x][rng.integers(len(fruit) - 1)])
     open_, close = {"text": "open the drawer", "goal": [["Open"]]}, {"text": "close the drawer", "goal": [["Closed"]]}
-    if kind == "drawer_in":
-        put = _placement(rng, x, "drawer")
+    if kind == "drawer_in":  # the drawer closed over x, then an independent placement
+        put, other = _placement(rng, x, "drawer"), _placement(rng, b, place)
         stages = [dict(open_, requires=[]), {"text": put[0], "goal": [put[1]], "requires": [0]},
-                  dict(close, goal=[["Closed"], put[1]], requires=[1])]
+                  dict(close, goal=[["Closed"], put[1]], requires=[1]),
+                  {"text": other[0], "goal": [other[1]], "requires": []}]
         return stages, {}, 0.0
-    if kind == "drawer_out":
-        place = ["plate", "bowl", "box"][rng.integers(3)]
-        put = _placement(rng, x, place)
+    if kind == "drawer_out":  # x out of the drawer before y goes in
+        put, into = _placement(rng, x, place), _placement(rng, y, "drawer")
         stages = [dict(open_, requires=[]),
                   {"text": f"take the {x} out of the drawer and put it {'in' if place != 'plate' else 'on'} the {place}",
                    "goal": [put[1], ["Not", ["In", x, "drawer"]]], "requires": [0]},
-                  dict(close, goal=[["Closed"], put[1]], requires=[1])]
+                  {"text": into[0], "goal": [into[1]], "requires": [1]},
+                  dict(close, goal=[["Closed"], into[1]], requires=[2])]
         return stages, {x: "drawer"}, 0.0
-    if kind == "swap":
+    if kind == "swap":  # x out of its container before y goes in; then b where x was put
         box = ["bowl", "box"][rng.integers(2)]
-        out = _placement(rng, x, "plate")
-        put = _placement(rng, y, box)
+        out, put = _placement(rng, x, "plate"), _placement(rng, y, box)
+        last = _placement(rng, b, "box" if box == "bowl" else "bowl")
         stages = [{"text": f"take the {x} out of the {box} and put it on the plate",
                    "goal": [out[1], ["Not", ["In", x, box]]], "requires": []},
-                  {"text": put[0], "goal": [put[1], out[1]], "requires": [0]}]
+                  {"text": put[0], "goal": [put[1], out[1]], "requires": [0]},
+                  {"text": last[0], "goal": [last[1]], "requires": []}]
         return stages, {x: box}, 0.0
     if kind == "clear_stack":
-        b = blocks[rng.integers(2)]
         stages = [{"text": f"take the {x} off the plate", "goal": [["Not", ["On", x, "plate"]]], "requires": []},
                   {"text": f"put the {b} on the plate", "goal": [["On", b, "plate"]], "requires": [0]},
                   {"text": f"put the {x} on the {b}", "goal": [["On", x, b], ["On", b, "plate"]], "requires": [1]}]
         return stages, {x: "plate"}, 0.0
-    # chain_drawer: an independent placement, then a drawer workflow that starts open.
-    place = ["plate", "bowl", "box"][rng.integers(3)]
-    first = _placement(rng, y, place)
-    put = _placement(rng, x, "drawer")
+    # chain_drawer: the drawer starts open; an independent placement, then x in and the drawer closed.
+    first, put = _placement(rng, y, place), _placement(rng, x, "drawer")
     stages = [{"text": first[0], "goal": [first[1]], "requires": []},
               {"text": put[0], "goal": [put[1]], "requires": []},
               dict(close, goal=[["Closed"], put[1]], requires=[1])]

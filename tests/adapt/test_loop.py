@@ -189,3 +189,26 @@ def test_llm_agents_against_a_fake_server(tmp_path, monkeypatch):
         if f.is_file():
             assert b"sk-test-secret" not in f.read_bytes(), f"the API key leaked into {f}"
     assert "sk-test-secret" not in repr(agents.chat)
+
+
+def _arm_rollout(reached, holds, declared=True):
+    rec = {"R": 0, "handoff": {"progress": "complete", "goal_index": len(reached) - 1, "mechanisms": [],
+                               "query": "", "stop": declared}}
+    m = {"success": False, "declared_complete": declared, "stages_done": sum(reached),
+         "stage_reached": reached, "stage_holds": holds}
+    return {"records": [rec], "outcome": {"status": "completed", "metrics": m}}
+
+
+def test_analysis_tells_a_skipped_stage_from_an_undone_one_and_proposes_their_fixes():
+    from adapt.analysis import rollout_events
+    from adapt.catalogue import CATALOGUE
+    assert rollout_events(_arm_rollout([False, True], [False, True]))[1] == "stage_skipped"
+    assert rollout_events(_arm_rollout([True, True], [False, True]))[1] == "stage_undone"
+    assert rollout_events(_arm_rollout([True, False], [True, False]))[1] == "premature_completion"
+    # the navigation world reports no stages: a declared miss stays a premature completion
+    nav = _arm_rollout([True], [True])
+    del nav["outcome"]["metrics"]["stage_reached"]
+    assert rollout_events(nav)[1] == "premature_completion"
+    aimed = [r.name for r in CATALOGUE if r.signature == "stage_skipped"]
+    also = [r.name for r in CATALOGUE if "stage_skipped" in r.also]
+    assert aimed == ["arm-progress-confirm-twice"] and "arm-completion-checks-earlier-stages" in also

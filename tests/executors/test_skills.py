@@ -23,8 +23,10 @@ def _batch(suite_name, iid):
 
 def test_plan_covers_goal_kinds():
     l2 = {i["id"]: i for i in suite.load("arena-lh-l2")["instances"]}
-    assert [s[0] for s in E.plan(l2["l2-000"])] == ["open_drawer", "pick", "place", "close_drawer"]
-    assert E.plan(l2["l2-005"])[:2] == [("pick", "egg", None), ("place", "egg", "table")]
+    assert [s[0] for s in E.plan(l2["l2-005"])] == ["open_drawer", "pick", "place", "close_drawer", "pick", "place"]
+    assert E.plan(l2["l2-002"])[:2] == [("pick", "mango", None), ("place", "mango", "table")]
+    assert [s[0] for s in E.plan(l2["l2-000"])][-1] == "close_drawer"  # starts open: no open_drawer
+    assert "open_drawer" not in [s[0] for s in E.plan(l2["l2-000"])]
 
 
 def test_first_pick_and_place(step_fn):
@@ -39,7 +41,7 @@ def test_first_pick_and_place(step_fn):
 
 
 def test_drawer_open_then_close(step_fn):
-    b, _ = _batch("arena-lh-l2", "l2-000")
+    b, _ = _batch("arena-lh-l2", "l2-005")  # the drawer starts closed
     plans = [[("open_drawer", None, None), ("close_drawer", None, None)]]
     r = E.run_expert(b, max_steps=300, plans=plans, record=True, step_fn=step_fn)
     slide = P.drawer_slide(r["qpos"][:, 0])

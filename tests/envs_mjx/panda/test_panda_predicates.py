@@ -65,6 +65,8 @@ def test_on_in_open_closed_not():
 def test_stages_latch_only_after_their_requirements():
     inst = next(i for i in suite.load("arena-lh-l2")["instances"] if i["stages"][0]["goal"] == [["Open"]]
                 and i["drawer"] == 0.0 and i["stages"][1]["goal"][0][::2] == ["In", "drawer"])
+    drawer = inst["stages"][:3]  # open, put in, close (a later, independent stage left out)
+    inst = {**inst, "stages": drawer, "goal": suite._final_goal(drawer)}
     t = P.GoalTables.stack([P.compile_goals(inst)])
     q, s = _qpos(inst)
     obj = inst["stages"][1]["goal"][0][1]
