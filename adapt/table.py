@@ -7,7 +7,8 @@ executor and suite, on the held-out test split.
 For every (suite, executor): ``evaluate`` of single-vla and initial (test split, --repeats), then
 ``adapt`` (offline agents, --restarts; the selected harness of each restart is tested on the test
 split as the adapt CLI does). Each cell is a subprocess writing into its own folder, and a cell
-whose results exist is not run again, so an interrupted table resumes. Writes ``table.json`` and
+whose results exist is not run again, so an interrupted table resumes (an adapted cell made with
+other --restarts / --budget / --adapt-repeats / --repeats is refused, not reused). Writes ``table.json`` and
 ``table.md`` (SR mean ± SD over repeats, or over restarts for Adapted).
 """
 
@@ -48,6 +49,14 @@ def cell(out: Path, suite: str, executor: str, args) -> dict:
         row[harness] = {"sr": r["success_rate"], "sd": r["success_rate_sd"], "wall_s": r["wall_seconds"],
                         "rollouts": r["n_rollouts"]}
     d = base / "adapted"
+    if (d / "config.json").exists():  # a finished or resumable cell must have been made as asked
+        made = json.loads((d / "config.json").read_text())["args"]
+        asked = {"restarts": args.restarts, "budget": args.budget, "repeats": args.adapt_repeats,
+                 "test_repeats": args.repeats}
+        differ = {k: (made.get(k), v) for k, v in asked.items() if made.get(k) != v}
+        if differ:
+            said = ", ".join(f"{k}: {a} there, {b} asked" for k, (a, b) in differ.items())
+            raise SystemExit(f"{d} was made with other settings ({said}); remove it or choose another --out")
     if not (d / "selected.json").exists():
         cmd = [sys.executable, "-m", "adahvla_jax.adapt", "--suite", suite, "--executor", executor,
                "--restarts", str(args.restarts), "--budget", str(args.budget), "--repeats", str(args.adapt_repeats),
@@ -79,8 +88,9 @@ def main(argv=None) -> int:
     ap.add_argument("--executors", nargs="+", default=list(EXECUTORS))
     ap.add_argument("--repeats", type=int, default=3, help="test repeats per instance")
     ap.add_argument("--restarts", type=int, default=3, help="adaptation restarts (paper: 3)")
-    ap.add_argument("--budget", type=int, default=6, help="candidates per restart, initial included")
-    ap.add_argument("--adapt-repeats", type=int, default=2, help="adaptation-split repeats per instance")
+    ap.add_argument("--budget", type=int, default=5, help="candidates per restart, initial included")
+    ap.add_argument("--adapt-repeats", type=int, default=4,
+                    help="adaptation-split repeats per instance (10 instances: 40 rollouts per candidate)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     rows = []
