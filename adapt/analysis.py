@@ -87,5 +87,7 @@ def analyse(evidence_dir: Path | str, tried: set[str] = frozenset(), memory=None
     # signatures by how many rollouts they explain; within one, revisions aimed at it before those
     # that also address it, then lessons from memory first
     hypotheses.sort(key=lambda h: (-h["rollouts"], h["secondary"], -h["memory_support"]))
+    seen = set()  # a revision that addresses several signatures is proposed once, for the largest
+    hypotheses = [h for h in hypotheses if not (h["revision"] in seen or seen.add(h["revision"]))]
     return {"signature": dominant, "signature_counts": dict(counts), "hypotheses": hypotheses,
             "rollouts": per_rollout}

@@ -197,7 +197,9 @@ CATALOGUE += (
                ('    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n',
                 '    s.confirmations = s.confirmations + 1 if status["reached"] else 0\n'
                 '    if status["reached"] and s.confirmations < p.confirm_boundaries:\n'
-                '        mechanisms.append("progress_unconfirmed")\n')),
+                '        mechanisms.append("progress_unconfirmed")\n'),
+               ('    elif p.recover and stopped:\n',  # a stage waiting for its second look is no failure
+                '    elif p.recover and stopped and not status["reached"]:\n')),
         also=("lost_after_advance",)),
     Revision(
         name="arm-retry-keeps-memory",
