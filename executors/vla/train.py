@@ -213,7 +213,9 @@ def main(argv=None) -> int:
     saver.save(ck, params)
     saver.wait_until_finished()
     meta = {"model": "TinyVLA", "hidden": list(args.hidden), "features": int(x.shape[1]),
-            "demonstrations": {"instances": len(instances), "seeds": DEMO_SEEDS, "control_steps": args.demo_steps,
+            "demonstrations": {"instances": len(instances), "seeds": DEMO_SEEDS,
+                               "generator_versions": {n: suite.version(n) for n in DEMO_SEEDS},
+                               "control_steps": args.demo_steps,
                                "pairs": int(len(x)), **split},
             "dagger_rounds": rounds,
             "training": {"adam_steps": args.steps, "final": curve[-1], "collect_s": round(t_collect, 1),
