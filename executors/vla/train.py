@@ -171,7 +171,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("runs/tiny_vla"))
     ap.add_argument("--instances", type=int, default=50, help="demonstration instances per level (<= 50)")
     ap.add_argument("--demo-steps", type=int, default=600, help="control steps per demonstration")
-    ap.add_argument("--steps", type=int, default=4000, help="Adam steps")
+    ap.add_argument("--steps", type=int, default=8000, help="Adam steps")
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--dagger", type=int, default=2, help="DAgger rounds after behaviour cloning (0: none)")
     ap.add_argument("--seed", type=int, default=0)
