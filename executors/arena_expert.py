@@ -10,8 +10,9 @@ from the qpos afterwards).
     python -m executors.arena_expert --suite arena-lh-l1 --split test [--backend mujoco] [--out r.json]
 
 Measured (C engine, test split, 2-core CPU; docs/results.md): L1 92.5 % success (97.9 % of
-stages), L2 92.5 % (94.6 %). The losses left on L2 are long objects lying along x in the drawer,
-which snag on the cabinet's face as they are lifted out.
+stages), L2 (version 2) 95.0 % (95.6 %). Of its two L2 losses, one is a peach whose pick failed three
+times, the other a cucumber lifted out of the drawer, whose plan ran to its end with the stages
+undone.
 
 Limits: a failed skill is retried from its pick (MAX_RETRIES times), then the instance stops; a
 "take it out" goal without a destination puts the object on the nearest free table spot.

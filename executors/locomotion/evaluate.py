@@ -233,7 +233,8 @@ def plot(results: dict[str, dict], path: Path) -> bool:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m executors.locomotion.evaluate", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m executors.locomotion.evaluate", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--backend", choices=("mjx", "mujoco", "both"), default="both")
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--seconds", type=float, default=20.0)

@@ -284,7 +284,8 @@ def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m executors.locomotion.train", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(prog="python -m executors.locomotion.train", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/go2_locomotion"))
     ap.add_argument("--smoke", action="store_true", help="tiny CPU config (tests)")
     ap.add_argument("--resume", action="store_true")
