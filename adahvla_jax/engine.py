@@ -99,21 +99,27 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
               progress=None) -> list[Outcome]:
     """Roll out every item to completion; returns one Outcome per item, in order."""
     B = len(items)
-    world = make_world(suite, env_config, [it.instance for it in items], executor)
+    pads = [items[-1]] * padding(env_config.backend, B)  # never active: see padding()
+    world = make_world(suite, env_config, [it.instance for it in items + pads], executor)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
-        np.array([hash_seed(it.instance["id"], it.repeat) for it in items], np.uint32))
+        np.array([hash_seed(it.instance["id"], it.repeat) for it in items + pads], np.uint32))
     carry = world.init(keys)
     outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
     frames: list[dict] = [{} for _ in items]
     truth = [{**world.truth(b), "rng_key": f"{it.instance['id']}/r{it.repeat}"} for b, it in enumerate(items)]
     serve = Reasoners(reasoner, frames, truth, {it.key: b for b, it in enumerate(items)})
-    active = np.ones(B, bool)
+    active = np.arange(B + len(pads)) < B
     declared = np.zeros(B, bool)
     prev_query: list[str | None] = [None] * B
     encode_cache: dict[str, dict] = {}
     max_seconds = min(config.max_seconds, world.max_seconds)
     max_decisions = min(config.max_decisions, world.max_decisions)
     dt = world.dt
+
+    def encode(text):
+        if text not in encode_cache:
+            encode_cache[text] = executor.encode(text)
+        return encode_cache[text]
 
     def fail(b, status, reason):
         active[b] = False
@@ -141,7 +147,8 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
                 it = items[b]
                 steps.append((it.key, it.digest, state[it.key], world.observation(b, views[b])))
             results = pool.step(steps, serve) if steps else {}
-            queries, refresh, new_query, n_frames = [], np.zeros(B, bool), np.zeros(B, bool), np.ones(B, np.int32)
+            n = B + len(pads)
+            queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
             for b, it in enumerate(items):
                 text = prev_query[b] or ""
                 if active[b]:
@@ -162,9 +169,8 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
                         refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
                         new_query[b] = text != prev_query[b]
                         prev_query[b] = text
-                if text not in encode_cache:
-                    encode_cache[text] = executor.encode(text)
-                queries.append(encode_cache[text])
+                queries.append(encode(text))
+            queries += [encode("")] * len(pads)
             if not active.any():
                 break
             query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
@@ -194,6 +200,15 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
         if evidence is not None:
             evidence.outcome(b, o.to_json(), path)
     return outcomes
+
+
+def padding(backend: str, B: int) -> int:
+    """Inactive copies to add so that the C-engine batch is a multiple of 64. XLA's CPU kernels
+    vectorise the batch axis in tiles; an instance that falls in a partial tile is computed on
+    another code path, a few ULPs apart, and a long rollout amplifies that into another outcome.
+    With every instance in a full tile, an instance's rollout does not depend on what else shares
+    its batch. (The padding costs only executor arithmetic: the C engine never steps it.)"""
+    return (-B) % 64 if backend == "mujoco" else 0
 
 
 def hash_seed(instance_id: str, repeat: int) -> int:

@@ -78,3 +78,16 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
     assert (moved > 0.05).all(), moved  # both arms are on their way
     err = np.abs(ee["mjx"] - ee["mujoco"]).max()
     assert err < 5e-3, f"end effector differs by {err:.4f} m between backends after 2 s"
+
+
+def test_a_rollout_does_not_depend_on_its_batch():
+    """Scored alone (20 rollouts) or beside another revision (40), the same instance, repeat and
+    seed roll out bit for bit the same: every float of the outcome matches."""
+    cfg = evaluate.EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt",
+                              rollout=RolloutConfig(repeats=2, max_decisions=8))
+    initial = registry.resolve_harness("initial", "arena-lh-l1")
+    alone = evaluate.evaluate_candidates(cfg, {"a": initial}, {}, show_progress=False)["a"]
+    beside = evaluate.evaluate_candidates(cfg, {"a": initial, "b": registry.resolve_harness("single-vla", "arena-lh-l1")},
+                                          {}, show_progress=False)["a"]
+    strip = lambda o: (o["instance_id"], o["repeat"], o["status"], o["decisions"], o["metrics"])  # noqa: E731
+    assert [strip(o) for o in alone["per_instance"]] == [strip(o) for o in beside["per_instance"]]
