@@ -99,7 +99,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
               progress=None) -> list[Outcome]:
     """Roll out every item to completion; returns one Outcome per item, in order."""
     B = len(items)
-    pads = [items[-1]] * padding(env_config.backend, B)  # never active: see padding()
+    pads = items[-1:] * padding(env_config.backend, B)  # never active: see padding()
     world = make_world(suite, env_config, [it.instance for it in items + pads], executor)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
         np.array([hash_seed(it.instance["id"], it.repeat) for it in items + pads], np.uint32))
