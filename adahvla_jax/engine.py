@@ -204,10 +204,13 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
 
 def padding(backend: str, B: int) -> int:
     """Inactive copies to add so that the C-engine batch is a multiple of 64. XLA's CPU kernels
-    vectorise the batch axis in tiles; an instance that falls in a partial tile is computed on
-    another code path, a few ULPs apart, and a long rollout amplifies that into another outcome.
-    With every instance in a full tile, an instance's rollout does not depend on what else shares
-    its batch. (The padding costs only executor arithmetic: the C engine never steps it.)"""
+    depend on the batch size: elementwise loops run in vector tiles (16 float32 wide here) with a
+    scalar tail, and a matmul picks its blocking from the row count; an instance on another code
+    path comes out a few ULPs apart, and a long rollout amplifies that into another outcome. At
+    multiples of 64, the shipped executors (procedural and the tiny VLA head) give every instance
+    bit for bit the same rollout at any batch size (checked at 64 to 256 on the CI CPU), so a
+    rollout does not depend on what else shares its batch. The padding costs only executor
+    arithmetic (about 7 % of the Go2 engine's speed at B=16): the C engine never steps it."""
     return (-B) % 64 if backend == "mujoco" else 0
 
 

@@ -1,7 +1,8 @@
 """The full engine (``adahvla_jax.engine.run_batch``) with the harness and the reasoner in the loop.
 
 run_batch is called unchanged; only its collaborators are wrapped with clocks for the duration of
-the call (``make_segment``, ``HarnessPool``, the reasoner's ``answer``, ``NavBatch.rgb``), so the
+the call (the navigation world's ``make_segment``, ``HarnessPool``, the reasoner's ``answer``,
+``NavBatch.rgb``), so the
 per-boundary split below is measured on the real decision loop:
 
 - segment_s: segment.run (physics + executor + sensors + transfers, see the segment breakdown)
@@ -62,8 +63,9 @@ class _TimedSegment:
 
 @contextlib.contextmanager
 def _instrumented(engine, clock, reasoner):
+    from adahvla_jax import nav_world
     from envs_mjx.go2 import constants as C
-    real_make, real_pool, real_answer = engine.make_segment, engine.HarnessPool, reasoner.answer
+    real_make, real_pool, real_answer = nav_world.make_segment, engine.HarnessPool, reasoner.answer
 
     def make_segment(env, executor, loco):
         real_rgb = env.rgb
@@ -84,11 +86,11 @@ def _instrumented(engine, clock, reasoner):
             return real_answer(*a, **k)
         finally:
             clock.reasoner.append(now() - t)  # list.append is atomic: serve threads may overlap
-    engine.make_segment, engine.HarnessPool, reasoner.answer = make_segment, _timed_pool(real_pool, clock), answer
+    nav_world.make_segment, engine.HarnessPool, reasoner.answer = make_segment, _timed_pool(real_pool, clock), answer
     try:
         yield
     finally:
-        engine.make_segment, engine.HarnessPool = real_make, real_pool
+        nav_world.make_segment, engine.HarnessPool = real_make, real_pool
         del reasoner.answer
 
 

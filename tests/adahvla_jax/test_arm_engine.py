@@ -3,6 +3,8 @@ one batch, state-decided success, no recompilation for another revision."""
 
 import json
 
+import pytest
+
 from adahvla_jax import arm_segment, evaluate, registry
 from adahvla_jax.engine import RolloutConfig
 from envs_mjx.go2.nav_env import EnvConfig
@@ -80,10 +82,12 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
     assert err < 5e-3, f"end effector differs by {err:.4f} m between backends after 2 s"
 
 
-def test_a_rollout_does_not_depend_on_its_batch():
+@pytest.mark.parametrize("executor", ["arena-procedural-low", "arena-tiny-vla"])
+def test_a_rollout_does_not_depend_on_its_batch(executor):
     """Scored alone (20 rollouts) or beside another revision (40), the same instance, repeat and
     seed roll out bit for bit the same: every float of the outcome matches."""
     cfg = evaluate.EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt",
+                              executor=evaluate.ExecutorConfig(name=executor),
                               rollout=RolloutConfig(repeats=2, max_decisions=8))
     initial = registry.resolve_harness("initial", "arena-lh-l1")
     alone = evaluate.evaluate_candidates(cfg, {"a": initial}, {}, show_progress=False)["a"]

@@ -131,3 +131,11 @@ def test_mjx_and_c_backends_agree_on_a_rollout(tmp_path):
         assert abs(c.metrics["path_length"] - x.metrics["path_length"]) < 0.05
         assert abs(c.metrics["navigation_error"] - x.metrics["navigation_error"]) < 0.05
     assert np.isfinite([o.metrics["path_length"] for o in res["mjx"]]).all()
+
+
+def test_bench_engine_timing_clocks_the_real_loop():
+    """bench.engine_timing wraps the engine's collaborators; it must still find them."""
+    from bench import engine_timing
+    r = engine_timing.measure("mujoco", "base", 2, max_decisions=2)
+    assert r["boundaries"] == 2 and sum(r["outcomes"].values()) == 2 and r["steps_per_s"] > 0
+    assert r["per_boundary"]["segment_s"] > 0 and r["per_boundary"]["harness_reasoner_s"] > 0
