@@ -108,7 +108,8 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
     frames: list[dict] = [{} for _ in items]
     truth = [{**world.truth(b), "rng_key": f"{it.instance['id']}/r{it.repeat}"} for b, it in enumerate(items)]
     serve = Reasoners(reasoner, frames, truth, {it.key: b for b, it in enumerate(items)})
-    active = np.arange(B + len(pads)) < B
+    n = B + len(pads)
+    active = np.arange(n) < B
     declared = np.zeros(B, bool)
     prev_query: list[str | None] = [None] * B
     encode_cache: dict[str, dict] = {}
@@ -147,7 +148,6 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
                 it = items[b]
                 steps.append((it.key, it.digest, state[it.key], world.observation(b, views[b])))
             results = pool.step(steps, serve) if steps else {}
-            n = B + len(pads)
             queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
             for b, it in enumerate(items):
                 text = prev_query[b] or ""

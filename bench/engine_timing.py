@@ -2,8 +2,7 @@
 
 run_batch is called unchanged; only its collaborators are wrapped with clocks for the duration of
 the call (the navigation world's ``make_segment``, ``HarnessPool``, the reasoner's ``answer``,
-``NavBatch.rgb``), so the
-per-boundary split below is measured on the real decision loop:
+``NavBatch.rgb``), so the per-boundary split below is measured on the real decision loop:
 
 - segment_s: segment.run (physics + executor + sensors + transfers, see the segment breakdown)
 - harness_reasoner_s: pool.step (harness revision in its worker + the reasoner it asks, + IPC)
