@@ -6,7 +6,6 @@ batched model fields; frames from the camera come from CameraBatch.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,7 +64,3 @@ class NavBatch(CameraBatch):
         w, x, y, z = q[:, 3], q[:, 4], q[:, 5], q[:, 6]
         yaw = xp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         return xp.stack([q[:, 0], q[:, 1], yaw], axis=-1)
-
-
-def wrap_angle(a):
-    return (a + math.pi) % (2 * math.pi) - math.pi

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from envs_mjx.go2.constants import LANDMARK_CLASSES, WALL_HALF_THICKNESS
-from envs_mjx.go2.layouts import bounds, landmark_corners, landmark_facing, room_of
+from envs_mjx.go2.layouts import bounds, landmark_corners, landmark_facing
 
 GRID = 0.1  # metres per cell of the occupancy grid
 ROBOT_RADIUS = 0.28
@@ -193,7 +193,3 @@ def goal_progress(instance: dict, path_xy: np.ndarray) -> int:
             if np.linalg.norm(p - np.array(g["point"])) <= g["radius"]:
                 k += 1
     return k
-
-
-def room_at(layout: dict, xy) -> int:
-    return room_of(layout, xy)

@@ -13,7 +13,6 @@ instances with different layouts shares one model whose geom pose/size/colour fi
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -218,14 +217,6 @@ def layout_arrays(model: mujoco.MjModel, slots: Slots, layout: dict) -> tuple[di
                 f["geom_rbound"][g] = size[0] + size[1]
                 f["geom_aabb"][g] = [0, 0, 0, size[0], size[0], size[0] + size[1]]
     return f, seg
-
-
-def apply_layout(model: mujoco.MjModel, fields: dict) -> mujoco.MjModel:
-    """A copy of the model with one layout's fields written in (for the C engine)."""
-    m = copy.deepcopy(model)
-    for name, value in fields.items():
-        getattr(m, name)[:] = value
-    return m
 
 
 def initial_qpos(model: mujoco.MjModel, body: str, start) -> np.ndarray:

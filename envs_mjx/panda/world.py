@@ -22,7 +22,6 @@ Why the structure looks like this:
 
 from __future__ import annotations
 
-import copy
 import math
 from dataclasses import dataclass
 from functools import lru_cache
@@ -267,14 +266,6 @@ def object_look(name: str):
         return (C.BLOCK_HALF,) * 3, C.BLOCK_COLORS[name[:-len(" block")]]
     _, size, rgb = C.FRUIT[name]
     return size, rgb
-
-
-def apply_fields(model: mujoco.MjModel, fields: dict) -> mujoco.MjModel:
-    """A copy of the model with one instance's fields written in (for the C engine)."""
-    m = copy.deepcopy(model)
-    for name, value in fields.items():
-        getattr(m, name)[:] = value
-    return m
 
 
 def camera_rays(width: int, height: int, hfov_deg: float, frame=np.eye(3)) -> np.ndarray:

@@ -21,7 +21,6 @@ import numpy as np
 
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2.language import parse_instruction
-from envs_mjx.go2.layouts import room_of
 
 _QUERY = {"go_through": "go through the {t}", "walk_to": "walk to the {t}",
           "stop_by": "stop by the {t}", "find": "walk to the {t}"}
@@ -164,8 +163,3 @@ class GroundedReasoner:
         if missing:
             why += f"; no frame shows {', '.join(missing)} done"
         return {"complete": bool(complete), "evidence": f"R_{latest.request_id}: {why}"}
-
-
-def room_name(layout: dict, xy) -> str:
-    k = room_of(layout, xy)
-    return layout["rooms"][k]["name"] if k >= 0 else "outside"
