@@ -2,7 +2,9 @@
 
 The training ground for the learned locomotion policy (executors/locomotion). Written against
 ``brax.envs.base.Env`` with MJX underneath (as mujoco_playground's MjxEnv does), so brax PPO and its
-wrappers (episode, auto-reset, domain randomisation) run it unchanged.
+wrappers (episode, auto-reset, domain randomisation) run it unchanged. ``envs_mjx.go2.joystick_cpu``
+is the same task on the C engine, for training on a CPU host (it overrides ``_start``,
+``_advance``, ``_kick`` and ``_read``, the only places the physics is touched).
 
 - Robot: the Menagerie ``go2_mjx.xml`` (found through mujoco-menagerie) on a floor plane, the same
   robot the navigation world steps. Training may use a coarser physics step (``sim_dt``) and
@@ -104,8 +106,10 @@ def go2_xml_path() -> str:
 
 
 @lru_cache(maxsize=None)
-def build_model(sim_dt: float = 0.002, contacts: str = "all") -> mujoco.MjModel:
-    """go2_mjx.xml on a floor plane (the plane as the navigation world adds it)."""
+def build_model(sim_dt: float = 0.002, contacts: str = "all", foot_sensors: bool = False) -> mujoco.MjModel:
+    """go2_mjx.xml on a floor plane (the plane as the navigation world adds it). foot_sensors: also
+    framepos sensors on the four foot sites, then actuatorfrc on every actuator, last in sensordata
+    (what the C-engine env reads instead of MJX's data fields)."""
     if contacts not in ("all", "floor"):
         raise ValueError(f"unknown contacts mode {contacts!r}; known: all, floor")
     spec = mujoco.MjSpec.from_file(go2_xml_path())
@@ -116,6 +120,12 @@ def build_model(sim_dt: float = 0.002, contacts: str = "all") -> mujoco.MjModel:
                 g.contype, g.conaffinity = 0, 1
     spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
                             contype=1, conaffinity=1)
+    if foot_sensors:
+        for f in FEET:
+            spec.add_sensor(type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f + "_foot")
+        for a in spec.actuators:
+            spec.add_sensor(type=mujoco.mjtSensor.mjSENS_ACTUATORFRC, objtype=mujoco.mjtObj.mjOBJ_ACTUATOR,
+                            objname=a.name)
     return spec.compile()
 
 
@@ -202,14 +212,34 @@ class Go2Joystick(Env):
     def backend(self) -> str:
         return "mjx"
 
+    # Physics access: MJX here; envs_mjx.go2.joystick_cpu overrides these four for the C engine.
+    def _start(self, qpos, qvel, key):
+        """The pipeline state at (qpos, qvel), home controls, kinematics computed."""
+        del key  # the C engine draws its randomised model with it
+        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel, ctrl=jnp.asarray(self.c.home_ctrl))
+        return mjx.forward(self.sys, data)
+
+    def _advance(self, data, ctrl):
+        """Hold ctrl for one control step (nsub physics steps)."""
+        return jax.lax.fori_loop(0, self.nsub, lambda _, d: mjx.step(self.sys, d), data.replace(ctrl=ctrl))
+
+    def _kick(self, data, dv):
+        """Add dv [2] to the trunk's world-frame planar velocity."""
+        return data.replace(qvel=data.qvel.at[0:2].add(dv))
+
+    def _read(self, data):
+        """(qpos, qvel, foot positions [4, 3], actuator forces [12])."""
+        return data.qpos, data.qvel, data.site_xpos[self.c.foot_sites], data.actuator_force
+
     def _obs(self, data, info, key):
         c = self.c
+        qpos, qvel, feet, tau = self._read(data)
         last = info["last_act"] if self.config.obs_last_action else None
-        clean = policy_obs(data.qpos, data.qvel, info["command"], jnp.asarray(c.home_qpos), last)
+        clean = policy_obs(qpos, qvel, info["command"], jnp.asarray(c.home_qpos), last)
         noisy = clean + self._noise * jax.random.uniform(key, clean.shape, minval=-1.0, maxval=1.0)
-        feet_z = data.site_xpos[c.foot_sites, 2]
+        feet_z = feet[:, 2]
         priv = jnp.concatenate([clean, info["last_act"], feet_z, (feet_z < FOOT_RADIUS + 0.01).astype(jnp.float32),
-                                data.actuator_force / 24.0, data.qpos[2:3], info["feet_air_time"]])
+                                tau / 24.0, qpos[2:3], info["feet_air_time"]])
         return {"state": noisy, "privileged_state": priv}
 
     def reset(self, rng) -> State:
@@ -221,14 +251,13 @@ class Go2Joystick(Env):
         qpos = qpos.at[3:7].set(jnp.array([jnp.cos(yaw / 2), 0.0, 0.0, jnp.sin(yaw / 2)]))
         qpos = qpos.at[7:].add(jax.random.uniform(k_q, (12,), minval=-0.1, maxval=0.1))
         qvel = jnp.zeros(self.mj_model.nv).at[0:6].set(jax.random.uniform(k_v, (6,), minval=-0.2, maxval=0.2))
-        data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel, ctrl=jnp.asarray(c.home_ctrl))
-        data = mjx.forward(self.sys, data)
+        data = self._start(qpos, qvel, rng)
         cmd, hold = sample_command(cfg, k_cmd)
         info = {
             "rng": rng, "command": cmd, "cmd_steps": hold,
             "push_steps": self._push_interval(k_push),
             "last_act": jnp.zeros(12), "feet_air_time": jnp.zeros(4), "last_contact": jnp.ones(4, bool),
-            "swing_peak": jnp.zeros(4), "feet_pos": data.site_xpos[c.foot_sites],
+            "swing_peak": jnp.zeros(4), "feet_pos": self._read(data)[2],
         }
         obs = self._obs(data, info, k_obs)
         metrics = {k: jnp.zeros(()) for k in self._metric_names()}
@@ -253,19 +282,19 @@ class Go2Joystick(Env):
         push = push_steps <= 0
         ang = jax.random.uniform(k_pdir, minval=-math.pi, maxval=math.pi)
         kick = cfg.push_speed * jax.random.uniform(k_push) * jnp.array([jnp.cos(ang), jnp.sin(ang)])
-        data = data.replace(qvel=data.qvel.at[0:2].add(jnp.where(push, kick, 0.0)))
+        data = self._kick(data, jnp.where(push, kick, 0.0))
         info["push_steps"] = jnp.where(push, self._push_interval(k_push), push_steps)
 
         ctrl = jnp.clip(jnp.asarray(c.home_ctrl) + cfg.action_scale * action, c.ctrl_lo, c.ctrl_hi)
-        data = jax.lax.fori_loop(0, self.nsub, lambda _, d: mjx.step(self.sys, d), data.replace(ctrl=ctrl))
+        data = self._advance(data, ctrl)
 
-        linvel, gyro, gravity = base_state(data.qpos, data.qvel)
-        feet_pos = data.site_xpos[c.foot_sites]
+        qpos, qvel, feet_pos, tau = self._read(data)
+        linvel, gyro, gravity = base_state(qpos, qvel)
         feet_vel = (feet_pos - info["feet_pos"]) / cfg.ctrl_dt
         feet_z = feet_pos[:, 2]
-        contact = data.geom_xpos[c.foot_geoms, 2] < FOOT_RADIUS + 0.005
-        finite = jnp.isfinite(data.qpos).all() & jnp.isfinite(data.qvel).all()
-        fall = (data.qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~finite
+        contact = feet_z < FOOT_RADIUS + 0.005  # the foot sites sit at the foot spheres' centres
+        finite = jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all()
+        fall = (qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~finite
         cmd = info["command"]
 
         # Gait bookkeeping (air time, swing peak) for the foot rewards.
@@ -275,15 +304,14 @@ class Go2Joystick(Env):
         swing_peak = jnp.maximum(info["swing_peak"], feet_z)
         moving = jnp.linalg.norm(cmd) > 0.05
 
-        q, dq = data.qpos[7:], data.qvel[6:]
-        tau = data.actuator_force
+        q, dq = qpos[7:], qvel[6:]
         r = {
             "tracking_lin_vel": jnp.exp(-jnp.sum((cmd[:2] - linvel[:2]) ** 2) / cfg.tracking_sigma),
             "tracking_ang_vel": jnp.exp(-((cmd[2] - gyro[2]) ** 2) / cfg.tracking_sigma),
-            "lin_vel_z": data.qvel[2] ** 2,
+            "lin_vel_z": qvel[2] ** 2,
             "ang_vel_xy": jnp.sum(gyro[:2] ** 2),
             "orientation": jnp.sum(gravity[:2] ** 2),
-            "base_height": (data.qpos[2] - cfg.base_height_target) ** 2,
+            "base_height": (qpos[2] - cfg.base_height_target) ** 2,
             "torques": jnp.sum(tau ** 2),
             "energy": jnp.sum(jnp.abs(dq[c.act_qadr] * tau)),
             "action_rate": jnp.sum((action - info["last_act"]) ** 2),
@@ -326,6 +354,10 @@ class Go2Joystick(Env):
                              metrics=metrics, info=info)
 
 
+RANDOMISED = ("geom_friction", "body_mass", "body_ipos", "actuator_gainprm", "actuator_biasprm", "dof_damping",
+              "dof_armature")  # the model fields randomize draws
+
+
 def randomize(model: mjx.Model, rng, foot_geoms: tuple = ()):
     """Per-environment physics draws (brax ``randomization_fn``, with ``foot_geoms`` bound by
     functools.partial): foot friction, link masses, trunk mass and centre of mass, actuator gain,
@@ -347,10 +379,7 @@ def randomize(model: mjx.Model, rng, foot_geoms: tuple = ()):
         armature = model.dof_armature.at[6:].multiply(jax.random.uniform(k[6], (12,), minval=0.9, maxval=1.1))
         return friction, mass, ipos, gain, bias, damping, armature
 
-    names = ("geom_friction", "body_mass", "body_ipos", "actuator_gainprm", "actuator_biasprm",
-             "dof_damping", "dof_armature")
-    values = one(rng)
-    batched = model.tree_replace(dict(zip(names, values)))
-    axes = jax.tree_util.tree_map(lambda _: None, model).tree_replace({n: 0 for n in names})
+    batched = model.tree_replace(dict(zip(RANDOMISED, one(rng))))
+    axes = jax.tree_util.tree_map(lambda _: None, model).tree_replace({n: 0 for n in RANDOMISED})
     return batched, axes
 

@@ -2,12 +2,16 @@
 
     python -m executors.locomotion.train --out runs/go2_locomotion [--time-budget-s 420] [--resume]
     python -m executors.locomotion.train --smoke          # tiny CPU config, well under 2 minutes
+    python -m executors.locomotion.train --backend mujoco --out runs/go2_cpu   # a CPU host: C MuJoCo physics
 
 Writes into --out: orbax checkpoints (brax's, at every progress point) under checkpoints/run<k>/,
 the exported actor (params.msgpack + params.json, refreshed at every progress point, so a killed
 run still leaves its latest policy), curve.json / curve.png and train_info.json (config, wall
 time, steps/s, device). ``--resume`` restarts from the newest checkpoint of the last run (brax
 restores the normaliser, policy and value parameters; the optimiser state starts fresh).
+
+``--backend mujoco`` trains on the C engine instead of MJX (``envs_mjx.go2.joystick_cpu``: same
+task, domain randomisation drawn on the host), about five times faster than MJX on a CPU host.
 
 ``--time-budget-s`` stops training at the first progress point past the budget (counted from
 the start of this process, compilation included); the run is then reported as stopped early.
@@ -158,7 +162,7 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
 
 
 def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s: float | None = None,
-          show_bar: bool = True, checkpoints: str = "orbax") -> dict:
+          show_bar: bool = True, checkpoints: str = "orbax", backend: str = "mjx") -> dict:
     t0 = time.time()
     from executors.locomotion import brax_compat  # before brax.training
     if checkpoints == "none":
@@ -187,14 +191,21 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
         print(f"resuming from {restore} (step offset {offset:,d})", flush=True)
     run_k = 1 + max((int(p.name[3:]) for p in ckpt_root.glob("run*") if p.name[3:].isdigit()), default=-1)
 
-    env = Go2Joystick(env_cfg)
+    if backend == "mjx":
+        env = Go2Joystick(env_cfg)
+        randomization = functools.partial(randomize, foot_geoms=tuple(int(g) for g in env.c.foot_geoms))
+    elif backend == "mujoco":
+        from envs_mjx.go2.joystick_cpu import Go2JoystickCPU
+        env, randomization = Go2JoystickCPU(env_cfg, seed=ppo_cfg.seed), None  # randomised on the host
+    else:
+        raise ValueError(f"unknown physics backend {backend!r}; known: mjx, mujoco")
     c = env.c
-    device = _device_name()
+    device = _device_name() + (" (C engine)" if backend == "mujoco" else "")
     meta_base = {
         "policy": "go2-ppo", "obs_layout": "envs_mjx.go2.joystick.OBS_BLOCKS (command, linvel, gyro, gravity, "
         "joint_pos - home, joint_vel); normalised by obs_mean/obs_std", "activation": "swish",
         "action": "tanh(loc); ctrl = clip(home_ctrl + action_scale * action, ctrl_lo, ctrl_hi), actuator order",
-        "env": env_cfg.to_dict(), "ppo": asdict(ppo_cfg), "device": device,
+        "env": env_cfg.to_dict(), "ppo": asdict(ppo_cfg), "device": device, "physics": backend,
         "robot": {"home_qpos": c.home_qpos.tolist(), "home_ctrl": c.home_ctrl.tolist(),
                   "ctrl_lo": c.ctrl_lo.tolist(), "ctrl_hi": c.ctrl_hi.tolist()},
     }
@@ -232,7 +243,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
             clipping_epsilon=ppo_cfg.clipping_epsilon, max_grad_norm=ppo_cfg.max_grad_norm,
             reward_scaling=ppo_cfg.reward_scaling, normalize_observations=True, seed=ppo_cfg.seed,
             network_factory=network_factory,
-            randomization_fn=functools.partial(randomize, foot_geoms=tuple(int(g) for g in c.foot_geoms)),
+            randomization_fn=randomization,
             run_evals=False, log_training_metrics=True,
             progress_fn=rec.progress, policy_params_fn=rec.params,
             save_checkpoint_path=str((ckpt_root / f"run{run_k}").resolve()) if checkpoints == "orbax" else None,
@@ -249,7 +260,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     rec.save_curve()
     steps_this_run = rec.steps
     info = {
-        **{k: meta_base[k] for k in ("env", "ppo", "device")},
+        **{k: meta_base[k] for k in ("env", "ppo", "device", "physics")},
         "jax": jax.__version__, "checkpoints": checkpoints, "checkpoint_error": ckpt_errors[0] if ckpt_errors else None,
         "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
         "env_steps_this_run": steps_this_run, "total_env_steps": offset + steps_this_run,
@@ -275,7 +286,7 @@ def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
     dest = dest or DEFAULT_PARAMS
     params, meta = load_params(run_dir / "params.msgpack")
     info = json.loads((run_dir / "train_info.json").read_text()) if (run_dir / "train_info.json").exists() else {}
-    keep = ("device", "jax", "total_env_steps", "wall_s_total", "wall_s_this_run", "train_sps_median",
+    keep = ("device", "physics", "jax", "total_env_steps", "wall_s_total", "wall_s_this_run", "train_sps_median",
             "overall_sps_this_run", "stopped_early_by_time_budget", "time_budget_s", "checkpoints", "checkpoint_error",
             "final")
     meta = {k: v for k, v in meta.items() if k not in ("params_file", "sha256")}
@@ -298,6 +309,10 @@ def main(argv=None) -> int:
     ap.add_argument("--num-minibatches", type=int)
     ap.add_argument("--sim-dt", type=float, default=0.002)
     ap.add_argument("--contacts", choices=("floor", "all"), default="floor")
+    ap.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx",
+                    help="physics: mjx (GPU hosts) or mujoco (the C engine, for CPU hosts)")
+    ap.add_argument("--unroll-length", type=int)
+    ap.add_argument("--learning-rate", type=float)
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
                     help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
     ap.add_argument("--no-bar", action="store_true")
@@ -315,12 +330,13 @@ def main(argv=None) -> int:
     ppo_cfg = SMOKE if args.smoke else PPOConfig()
     over = {k: v for k, v in (("num_envs", args.num_envs), ("num_timesteps", args.num_timesteps),
                               ("num_evals", args.num_evals), ("seed", args.seed),
-                              ("batch_size", args.batch_size), ("num_minibatches", args.num_minibatches))
+                              ("batch_size", args.batch_size), ("num_minibatches", args.num_minibatches),
+                              ("unroll_length", args.unroll_length), ("learning_rate", args.learning_rate))
             if v is not None}
     ppo_cfg = replace(ppo_cfg, **over)
     env_cfg = JoystickConfig(sim_dt=args.sim_dt, contacts=args.contacts)
     train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,
-          checkpoints=args.checkpoints)
+          checkpoints=args.checkpoints, backend=args.backend)
     return 0
 
 

@@ -92,3 +92,40 @@ def test_env_steps_under_brax_wrappers_with_domain_randomisation():
     sys_v = w.env.env._sys_v  # per-env physics draws differ
     assert float(jnp.std(sys_v.body_mass[:, 1])) > 0 and float(jnp.std(sys_v.actuator_gainprm[:, 0, 0])) > 0
     np.testing.assert_allclose(sys_v.actuator_biasprm[:, :, 1], -sys_v.actuator_gainprm[:, :, 0])
+
+
+@pytest.mark.slow
+def test_c_engine_env_tracks_the_mjx_env_and_randomises_on_the_host():
+    from brax.envs.wrappers.training import wrap
+
+    from envs_mjx.go2.joystick_cpu import Go2JoystickCPU
+    cfg = J.JoystickConfig(sim_dt=0.004)
+    mjx_env, c_env = J.Go2Joystick(cfg), Go2JoystickCPU(cfg, n_models=8, nthread=1)
+    # Same start, same actions, model 0 (not randomised): the two engines agree to millimetres.
+    key = jax.random.PRNGKey(3)
+    sm = jax.jit(mjx_env.reset)(key)
+    qpos, qvel = mjx_env._read(sm.pipeline_state)[:2]
+    sc = sm.replace(pipeline_state=c_env._start(qpos, qvel, key).replace(model=jnp.array(0)))
+    step_m, step_c = jax.jit(mjx_env.step), jax.jit(c_env.step)
+    for t in range(25):
+        a = 0.3 * jnp.sin(jnp.arange(12.0) + 0.2 * t)
+        sm, sc = step_m(sm, a), step_c(sc, a)
+    (qm, _, feet_m, _), (qc, _, feet_c, _) = mjx_env._read(sm.pipeline_state), c_env._read(sc.pipeline_state)
+    assert float(jnp.abs(qm - qc).max()) < 0.02
+    assert float(jnp.abs(feet_m - feet_c).max()) < 0.02  # the C env's foot sensors lag one physics step
+    assert abs(float(sm.reward) - float(sc.reward)) < 0.1 * abs(float(sm.reward))
+    # Host-side randomisation: model 0 is the nominal one, the others differ as randomize draws.
+    masses = np.array([m.body_mass[1] for m in c_env.models])
+    assert masses[0] == c_env.mj_model.body_mass[1] and np.std(masses[1:]) > 0
+    for m in c_env.models:
+        np.testing.assert_allclose(m.actuator_biasprm[:, 1], -m.actuator_gainprm[:, 0])
+    # Batched under brax's wrappers (pure_callback under vmap): environments draw different models.
+    B = 16
+    w = wrap(c_env, episode_length=50)
+    s = jax.jit(w.reset)(jax.random.split(jax.random.PRNGKey(1), B))
+    s = jax.jit(w.step)(s, jnp.zeros((B, 12)))
+    assert s.obs["state"].shape == (B, *c_env.observation_size["state"]) and not bool(s.done.any())
+    assert len(np.unique(np.asarray(s.pipeline_state.model))) > 1
+    # A state that blows up comes back as NaN and ends its episode as a fall.
+    bad = sc.replace(pipeline_state=sc.pipeline_state.replace(x=sc.pipeline_state.x.at[20:38].set(1e12)))
+    assert float(step_c(bad, jnp.zeros(12)).done) == 1.0

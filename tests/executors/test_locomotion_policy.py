@@ -123,6 +123,18 @@ def test_train_smoke_writes_policy_curve_and_checkpoints_and_resumes(tmp_path):
 
 
 @pytest.mark.slow
+def test_train_smoke_on_the_c_engine(tmp_path):
+    out = subprocess.run([sys.executable, "-m", "executors.locomotion.train", "--smoke", "--no-bar", "--backend",
+                          "mujoco", "--checkpoints", "none", "--out", str(tmp_path)], cwd=ROOT,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"}, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    info = json.loads((tmp_path / "train_info.json").read_text())
+    assert info["physics"] == "mujoco" and info["device"].endswith("(C engine)") and info["total_env_steps"] >= 320
+    pol = Go2Policy(tmp_path / "params.msgpack")
+    assert np.isfinite(np.asarray(pol.ctrl(np.zeros((1, 2)), pol.home_qpos[None], np.zeros((1, 18))))).all()
+
+
+@pytest.mark.slow
 def test_evaluate_both_backends_agree_on_a_short_horizon(tmp_path):
     from executors.locomotion import evaluate
     assert evaluate.main(["--backend", "both", "--episodes", "2", "--seconds", "1", "--out", str(tmp_path)]) == 0
