@@ -311,6 +311,8 @@ def main(argv=None) -> int:
     ap.add_argument("--contacts", choices=("floor", "all"), default="floor")
     ap.add_argument("--backend", choices=("mjx", "mujoco"), default="mjx",
                     help="physics: mjx (GPU hosts) or mujoco (the C engine, for CPU hosts)")
+    ap.add_argument("--action-scale", type=float, help="joint-target offset (rad) per unit action (default: "
+                    "JoystickConfig's 0.5; at 0.3 no forward gait was learned)")
     ap.add_argument("--unroll-length", type=int)
     ap.add_argument("--learning-rate", type=float)
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
@@ -335,6 +337,8 @@ def main(argv=None) -> int:
             if v is not None}
     ppo_cfg = replace(ppo_cfg, **over)
     env_cfg = JoystickConfig(sim_dt=args.sim_dt, contacts=args.contacts)
+    if args.action_scale is not None:
+        env_cfg = replace(env_cfg, action_scale=args.action_scale)
     train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,
           checkpoints=args.checkpoints, backend=args.backend)
     return 0
