@@ -71,7 +71,7 @@ class JoystickConfig:
     sim_dt: float = 0.004
     contacts: str = "floor"  # "floor": robot-floor pairs only; "all": as go2_mjx.xml
     action_scale: float = 0.5  # rad per unit action; at 0.3 PPO never found a forward gait (this model's
-    # damping 2 and 24 N m caps held an open-loop trot near 0.25 m/s), at 0.5 it walks within 6M steps
+    # damping 2 and 24 N m limits held an open-loop trot near 0.25 m/s); at 0.5 it walked within 6.6M steps
     obs_last_action: bool = False
     obs_noise: float = 1.0  # scale of the per-block noise levels below
     noise_levels: tuple = (("linvel", 0.1), ("gyro", 0.2), ("gravity", 0.05), ("joint_pos", 0.03),

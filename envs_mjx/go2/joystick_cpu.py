@@ -3,7 +3,7 @@
 Same task, rewards, observations and commands as ``envs_mjx.go2.joystick.Go2Joystick`` (it only
 overrides the physics access); the physics is C MuJoCo, batched over threads with
 ``mujoco.rollout`` and reached from the jitted brax step through ``jax.pure_callback``. On a
-2-core CPU that steps the Go2 about five times faster than MJX does.
+2-core CPU brax PPO trains on it at about 7k env-steps/s, against 2.4k on MJX there.
 
 Differences from the MJX env, each a consequence of the C engine:
 - Domain randomisation happens on the host: ``n_models`` MjModels drawn once with the same
@@ -61,7 +61,7 @@ class Go2JoystickCPU(J.Go2Joystick):
     def _randomised(self, base, n, seed):
         """n copies of base with ``randomize``'s per-environment draws written in (model 0: none)."""
         batched, _ = J.randomize(mjx.put_model(base), jax.random.split(jax.random.PRNGKey(seed), n),
-                                    tuple(int(g) for g in self.c.foot_geoms))
+                                 tuple(int(g) for g in self.c.foot_geoms))
         fields = {k: np.asarray(getattr(batched, k)) for k in J.RANDOMISED}
         models = []
         for i in range(n):
@@ -104,20 +104,18 @@ class Go2JoystickCPU(J.Go2Joystick):
         return new.reshape(*lead, -1).astype(np.float32), sens[:, -1].reshape(*lead, -1).astype(np.float32)
 
     # -- the four physics-access methods of Go2Joystick ---------------------------------------
-    def _split(self, x, sens, model):
+    def _callback(self, fn, model, *args):
+        """fn on the host for the whole batch (vmapped environments arrive as one call)."""
+        shapes = (jax.ShapeDtypeStruct((self.nstate,), jnp.float32), jax.ShapeDtypeStruct((self.n_sens,), jnp.float32))
+        x, sens = jax.pure_callback(fn, shapes, model, *args, vmap_method="broadcast_all")
         return CState(x=x, feet=sens[self.sens_feet].reshape(4, 3), tau=sens[self.n_sens - 12:], model=model)
 
     def _start(self, qpos, qvel, key):
         model = jax.random.randint(jax.random.fold_in(key, 7), (), 0, len(self.models))
-        shapes = (jax.ShapeDtypeStruct((self.nstate,), jnp.float32), jax.ShapeDtypeStruct((self.n_sens,), jnp.float32))
-        x, sens = jax.pure_callback(self._host_start, shapes, model, qpos, qvel, jnp.asarray(self.c.home_ctrl),
-                                    vmap_method="broadcast_all")
-        return self._split(x, sens, model)
+        return self._callback(self._host_start, model, qpos, qvel, jnp.asarray(self.c.home_ctrl))
 
     def _advance(self, data, ctrl):
-        shapes = (jax.ShapeDtypeStruct((self.nstate,), jnp.float32), jax.ShapeDtypeStruct((self.n_sens,), jnp.float32))
-        x, sens = jax.pure_callback(self._host_step, shapes, data.model, data.x, ctrl, vmap_method="broadcast_all")
-        return self._split(x, sens, data.model)
+        return self._callback(self._host_step, data.model, data.x, ctrl)
 
     def _kick(self, data, dv):
         nq = self.mj_model.nq

@@ -11,7 +11,7 @@ time, steps/s, device). ``--resume`` restarts from the newest checkpoint of the 
 restores the normaliser, policy and value parameters; the optimiser state starts fresh).
 
 ``--backend mujoco`` trains on the C engine instead of MJX (``envs_mjx.go2.joystick_cpu``: same
-task, domain randomisation drawn on the host), about five times faster than MJX on a CPU host.
+task, domain randomisation drawn on the host): about 7k env-steps/s on a 2-core CPU, MJX 2.4k.
 
 ``--time-budget-s`` stops training at the first progress point past the budget (counted from
 the start of this process, compilation included); the run is then reported as stopped early.
