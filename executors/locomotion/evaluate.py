@@ -15,12 +15,16 @@ Errors, per control step (20 ms) and per NaVILA tick (0.5 s means, the scale of 
 |w_z - w_cmd|. A fall: trunk below 0.15 m, tilt past 60 degrees or non-finite physics; a fallen
 episode's steps after the fall are left out of the errors. Writes eval_<backend>.json (with episode 0's trace)
 and eval.png (every backend evaluated into --out) under --out.
+
+Episodes run in batches of --chunk; each finished batch is kept under OUT/partial/ until the run ends,
+so an interrupted run started again with the same settings goes on where it stopped.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import time
 from pathlib import Path
 
@@ -45,7 +49,7 @@ def command_sequences(episodes: int, ticks: int, seed: int) -> tuple[np.ndarray,
     return actions, COMMANDS[actions]
 
 
-def _world(batch: int, seed: int):
+def _world(batch: int):
     from envs_mjx.go2 import constants as C
     from envs_mjx.go2 import world
     from envs_mjx.physics import Camera
@@ -54,10 +58,15 @@ def _world(batch: int, seed: int):
     fields = {k: np.repeat(v[None], batch, 0) for k, v in fields.items()}
     camera = Camera(slots.trunk_body, world.CAMERA_OFFSET, world.camera_rays(2, 2), world.SCENE_GEOMGROUP,
                     C.CAMERA_RANGE)
-    yaw = np.random.default_rng(seed + 1).uniform(-np.pi, np.pi, batch)
-    qpos0 = np.stack([world.initial_qpos(model, "go2", (0.0, 0.0, y)) for y in yaw])
     nsub = int(round(C.CONTROL_DT / model.opt.timestep))
-    return model, fields, camera, qpos0, nsub
+    return model, fields, camera, nsub
+
+
+def _starts(model, batch: int, seed: int) -> np.ndarray:
+    """Home pose at the origin with a random heading per episode."""
+    from envs_mjx.go2 import world
+    yaw = np.random.default_rng(seed + 1).uniform(-np.pi, np.pi, batch)
+    return np.stack([world.initial_qpos(model, "go2", (0.0, 0.0, y)) for y in yaw])
 
 
 def _body_velocities(qpos, qvel, xp):
@@ -72,56 +81,72 @@ def _body_velocities(qpos, qvel, xp):
     return xp.stack([vx, vy, qvel[..., 5], qpos[..., 2], up], axis=-1)
 
 
-def run_mjx(policy, cmds_step: np.ndarray, seed: int) -> tuple[np.ndarray, dict]:
-    """Per-step records [E, T, 5] (vx, vy, wz, z, up) on MJX."""
-    import jax
-    import jax.numpy as jnp
-    from envs_mjx.physics import MjxPhysics
-    E, T, _ = cmds_step.shape
-    model, fields, camera, qpos0, nsub = _world(E, seed)
-    phys = MjxPhysics(model, fields, camera)
+class MjxRunner:
+    """Per-step records [E, T, 5] (vx, vy, wz, z, up) on MJX, compiled once for ``batch`` episodes."""
 
-    def rollout(m, d, cmds):
-        def control(d, cmd):
-            d = phys.step(m, d, policy.ctrl(cmd, d.qpos, d.qvel), nsub)
-            return d, _body_velocities(d.qpos, d.qvel, jnp)
-        _, rec = jax.lax.scan(control, d, jnp.swapaxes(cmds, 0, 1))
-        return jnp.swapaxes(rec, 0, 1)
+    def __init__(self, policy, batch: int, nthread=None):
+        import jax
+        import jax.numpy as jnp
+        from envs_mjx.physics import MjxPhysics
+        self.model, fields, camera, nsub = _world(batch)
+        self.phys, self.batch, self.nsub = MjxPhysics(self.model, fields, camera), batch, nsub
 
-    data = phys.init(phys.model, qpos0)
-    fn = jax.jit(rollout)
-    t = time.time()
-    compiled = fn.lower(phys.model, data, jnp.asarray(cmds_step)).compile()
-    compile_s = time.time() - t
-    t = time.time()
-    rec = np.asarray(jax.block_until_ready(compiled(phys.model, data, jnp.asarray(cmds_step))))
-    run_s = time.time() - t
-    return rec, {"compile_s": compile_s, "run_s": run_s, "device": str(jax.devices()[0].device_kind),
-                 "physics_steps": E * T * nsub, "physics_steps_per_s": E * T * nsub / run_s}
+        def rollout(m, d, cmds):
+            def control(d, cmd):
+                d = self.phys.step(m, d, policy.ctrl(cmd, d.qpos, d.qvel), nsub)
+                return d, _body_velocities(d.qpos, d.qvel, jnp)
+            _, rec = jax.lax.scan(control, d, jnp.swapaxes(cmds, 0, 1))
+            return jnp.swapaxes(rec, 0, 1)
+        self._fn, self._compiled = jax.jit(rollout), None
+
+    def __call__(self, cmds_step: np.ndarray, seed: int) -> tuple[np.ndarray, dict]:
+        import jax
+        import jax.numpy as jnp
+        E, T, _ = cmds_step.shape
+        # a short last chunk is padded with copies of its last episode: one compiled shape
+        cmds = jnp.asarray(np.concatenate([cmds_step, np.repeat(cmds_step[-1:], self.batch - E, 0)]))
+        data = self.phys.init(self.phys.model, _starts(self.model, self.batch, seed))
+        timing = {"compile_s": 0.0}
+        if self._compiled is None:
+            t = time.time()
+            self._compiled = self._fn.lower(self.phys.model, data, cmds).compile()
+            timing["compile_s"] = time.time() - t
+        t = time.time()
+        rec = np.asarray(jax.block_until_ready(self._compiled(self.phys.model, data, cmds)))[:E]
+        run_s = time.time() - t
+        return rec, {**timing, "run_s": run_s, "policy_s": 0.0, "physics_steps": E * T * self.nsub}
 
 
-def run_mujoco(policy, cmds_step: np.ndarray, seed: int, nthread: int | None = None) -> tuple[np.ndarray, dict]:
-    """The same on the C engine (``CPhysics``: mujoco.rollout over threads), the policy jitted."""
-    import jax
-    from envs_mjx.physics import CPhysics
-    E, T, _ = cmds_step.shape
-    model, fields, camera, qpos0, nsub = _world(E, seed)
-    phys = CPhysics(model, fields, camera, nthread=nthread)
-    ctrl = jax.jit(policy.ctrl)
-    state = phys.init(qpos0)
-    rec = np.zeros((E, T, 5))
-    t_pol = 0.0
-    t = time.time()
-    for k in range(T):
-        a = time.time()
-        u = np.asarray(ctrl(cmds_step[:, k], phys.qpos(state).astype(np.float32), phys.qvel(state).astype(np.float32)))
-        t_pol += time.time() - a
-        state = phys.step(state, u, nsub)
-        rec[:, k] = _body_velocities(phys.qpos(state), phys.qvel(state), np)
-    run_s = time.time() - t
-    phys.close()
-    return rec, {"run_s": run_s, "policy_s": t_pol, "nthread": phys.nthread, "device": "cpu (C engine)",
-                 "physics_steps": E * T * nsub, "physics_steps_per_s": E * T * nsub / (run_s - t_pol)}
+class CRunner:
+    """The same on the C engine (``CPhysics``: mujoco.rollout over threads), the policy jitted; a fresh
+    ``CPhysics`` per chunk, as it keeps one MjModel per episode (28 MB each for the Go2 world)."""
+
+    def __init__(self, policy, batch: int, nthread: int | None = None):
+        import jax
+        self.ctrl, self.nthread = jax.jit(policy.ctrl), nthread
+
+    def __call__(self, cmds_step: np.ndarray, seed: int) -> tuple[np.ndarray, dict]:
+        from envs_mjx.physics import CPhysics
+        E, T, _ = cmds_step.shape
+        model, fields, camera, nsub = _world(E)
+        phys = CPhysics(model, fields, camera, nthread=self.nthread)
+        state = phys.init(_starts(model, E, seed))
+        rec = np.zeros((E, T, 5))
+        t_pol = 0.0
+        t = time.time()
+        for k in range(T):
+            a = time.time()
+            u = np.asarray(self.ctrl(cmds_step[:, k], phys.qpos(state).astype(np.float32),
+                                     phys.qvel(state).astype(np.float32)))
+            t_pol += time.time() - a
+            state = phys.step(state, u, nsub)
+            rec[:, k] = _body_velocities(phys.qpos(state), phys.qvel(state), np)
+        run_s = time.time() - t
+        phys.close()
+        return rec, {"run_s": run_s, "policy_s": t_pol, "physics_steps": E * T * nsub, "nthread": phys.nthread}
+
+
+RUNNERS = {"mjx": MjxRunner, "mujoco": CRunner}
 
 
 def _mean(x: np.ndarray):
@@ -168,25 +193,55 @@ def metrics(rec: np.ndarray, actions: np.ndarray, cmds_step: np.ndarray, steps_p
 
 
 def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Path | None = None,
-             nthread: int | None = None, chunk: int = 100) -> tuple[dict, np.ndarray, np.ndarray]:
+             nthread: int | None = None, chunk: int = 100, partial: Path | None = None,
+             show_progress: bool = False) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Run ``episodes`` in chunks of ``chunk``. With ``partial`` (a folder), each finished chunk is kept
+    there until the whole evaluation is done, and a rerun with the same settings skips the chunks kept."""
+    from tqdm import tqdm
     from envs_mjx.go2 import constants as C
     from executors.locomotion.policy import DEFAULT_PARAMS, Go2Policy
+    if backend not in RUNNERS:
+        raise ValueError(f"unknown backend {backend!r}; known: {', '.join(RUNNERS)}")
     policy = Go2Policy(params or DEFAULT_PARAMS)
     spt = int(round(C.TICK_S / C.CONTROL_DT))
     ticks = int(round(seconds / C.TICK_S))
     actions, cmds_tick = command_sequences(episodes, ticks, seed)
     cmds_step = np.repeat(cmds_tick, spt, axis=1).astype(np.float32)
-    if backend == "mjx":
-        rec, timing = run_mjx(policy, cmds_step, seed)
-    elif backend == "mujoco":
-        # CPhysics keeps one MjModel per instance (28 MB each for the Go2 world): chunk the batch.
-        parts = [run_mujoco(policy, cmds_step[i:i + chunk], seed + i, nthread) for i in range(0, episodes, chunk)]
-        rec = np.concatenate([p[0] for p in parts])
-        timing = {**parts[0][1], "chunk": chunk, **{k: float(sum(p[1][k] for p in parts))
-                                                    for k in ("run_s", "policy_s", "physics_steps")}}
-        timing["physics_steps_per_s"] = timing["physics_steps"] / (timing["run_s"] - timing["policy_s"])
-    else:
-        raise ValueError(f"unknown backend {backend!r}; known: mjx, mujoco")
+    chunk = max(1, min(chunk, episodes))
+    if partial is not None:
+        partial = partial / f"{backend}-{policy.digest[:12]}-e{episodes}-s{seconds:g}-seed{seed}-c{chunk}"
+        partial.mkdir(parents=True, exist_ok=True)
+    runner, recs, timings, resumed = None, [], [], 0
+    bar = tqdm(total=episodes, unit="episode", desc=f"go2 eval ({backend})", disable=not show_progress)
+    for i in range(0, episodes, chunk):
+        kept = partial / f"{i:06d}.npz" if partial is not None else None
+        if kept is not None and kept.exists():
+            z = np.load(kept)
+            rec, timing = z["rec"], json.loads(str(z["timing"]))
+            resumed += 1
+        else:
+            runner = runner or RUNNERS[backend](policy, chunk, nthread)
+            rec, timing = runner(cmds_step[i:i + chunk], seed + i)
+            if kept is not None:
+                np.savez(kept.with_suffix(".tmp.npz"), rec=rec, timing=json.dumps(timing))
+                kept.with_suffix(".tmp.npz").replace(kept)
+        recs.append(rec)
+        timings.append(timing)
+        bar.update(len(rec))
+    bar.close()
+    if partial is not None:
+        shutil.rmtree(partial)
+        if not any(partial.parent.iterdir()):
+            partial.parent.rmdir()
+    rec = np.concatenate(recs)
+    import jax
+    timing = {"device": "cpu (C engine)" if backend == "mujoco" else str(jax.devices()[0].device_kind),
+              "chunk": chunk, "chunks_resumed": resumed,
+              **{k: float(sum(t.get(k, 0.0) for t in timings))
+                 for k in ("compile_s", "run_s", "policy_s", "physics_steps")}}
+    if backend == "mujoco":
+        timing["nthread"] = timings[0]["nthread"]
+    timing["physics_steps_per_s"] = timing["physics_steps"] / (timing["run_s"] - timing["policy_s"])
     out = {"backend": backend, "seconds": seconds, "seed": seed, "policy": policy.name,
            "params_file": str(params or DEFAULT_PARAMS),
            "params_sha256": policy.digest, "policy_env_steps": policy.meta.get("env_steps"), **timing,
@@ -241,15 +296,23 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--params", type=Path, default=None)
     ap.add_argument("--nthread", type=int, default=None)
-    ap.add_argument("--chunk", type=int, default=100, help="mujoco: episodes per CPhysics batch (memory)")
+    ap.add_argument("--chunk", type=int, default=100,
+                    help="episodes per batch (memory: the C engine keeps one 28 MB model per episode)")
     ap.add_argument("--out", type=Path, default=Path("runs/go2_eval"))
+    ap.add_argument("--no-bar", action="store_true", help="no progress bar")
+    ap.add_argument("--fresh", action="store_true",
+                    help="ignore chunks kept under OUT/partial/ by an interrupted run with the same settings")
     args = ap.parse_args(argv)
     from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):
-        res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread, args.chunk)
+        partial = args.out / "partial"
+        if args.fresh:
+            shutil.rmtree(partial, ignore_errors=True)
+        res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread, args.chunk,
+                             partial, show_progress=not args.no_bar)
         results[b] = res
         (args.out / f"eval_{b}.json").write_text(json.dumps(res, indent=2))
         print(json.dumps({"backend": b, "episodes": res["episodes"], "fall_rate": res["fall_rate"],

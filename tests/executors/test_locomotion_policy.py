@@ -146,3 +146,32 @@ def test_evaluate_both_backends_agree_on_a_short_horizon(tmp_path):
     assert abs(r["mjx"]["per_step"]["lin"]["mean"] - r["mujoco"]["per_step"]["lin"]["mean"]) < 0.03
     assert abs(r["mjx"]["per_step"]["ang"]["mean"] - r["mujoco"]["per_step"]["ang"]["mean"]) < 0.05
     assert (tmp_path / "eval.png").exists()
+
+
+def test_an_interrupted_evaluation_resumes_from_its_kept_chunks(tmp_path, monkeypatch):
+    from executors.locomotion import evaluate
+    args = ("mujoco", 5, 0.5, 3)  # backend, episodes, seconds, seed: chunks of 2, 2 and 1 episodes
+    whole, rec_whole, _ = evaluate.evaluate(*args, chunk=2)
+    calls, interrupt = [], [True]
+
+    class Interrupted(Exception):
+        pass
+
+    class Flaky(evaluate.CRunner):
+        def __call__(self, cmds, seed):
+            calls.append(seed)
+            if len(calls) == 2 and interrupt[0]:
+                raise Interrupted
+            return super().__call__(cmds, seed)
+
+    monkeypatch.setitem(evaluate.RUNNERS, "mujoco", Flaky)
+    with pytest.raises(Interrupted):
+        evaluate.evaluate(*args, chunk=2, partial=tmp_path)
+    assert len(list(tmp_path.glob("*/*.npz"))) == 1
+    calls.clear()
+    interrupt[0] = False
+    again, rec_again, _ = evaluate.evaluate(*args, chunk=2, partial=tmp_path)
+    assert calls == [3 + 2, 3 + 4] and again["chunks_resumed"] == 1  # the first chunk was not run again
+    np.testing.assert_allclose(rec_again, rec_whole)
+    assert again["per_step"] == whole["per_step"] and again["episodes"] == 5
+    assert not tmp_path.exists() or not any(tmp_path.iterdir())  # kept chunks are gone once it is done
