@@ -3,10 +3,12 @@
 #   bash bench/device_gpu.sh "go2" "1024 4096 8192" 480      # bodies, batches, budget seconds
 #   ARM_BATCHES=4096 bash bench/device_gpu.sh go2 4096 150   # also the Panda scene (bench/arm.py)
 #   ARM_PHYSICS="base iters3" bash bench/device_gpu.sh ...  # also physics-budget variants (bench/arm_physics.py)
-# Needs, carried with the call: .whl/ and .menagerie/ (bench/device_env.sh). Writes $OUT/results.tgz (JSON + PNG) and $OUT/log.txt.
+# Needs, carried with the call: .whl/ and .menagerie/ (bench/device_env.sh). Writes $OUT/log.txt and
+# $OUT/results/ (JSON + PNG, each as soon as it is measured, so that a
+# call cut short still returns what it finished).
 set -u
 BODIES=${1:-"go2 base"}; BATCHES=${2:-"1024 4096"}; BUDGET=${3:-420}
-OUT=${OUT:-/tmp/out}; RES=/tmp/bench_results; mkdir -p "$OUT" "$RES" /tmp/site
+OUT=${OUT:-/tmp/out}; RES=$OUT/results; mkdir -p "$RES" /tmp/site
 exec > >(tee -a "$OUT/log.txt") 2>&1
 source bench/device_env.sh
 timeout $((BUDGET + ${GRACE:-150})) python3 -m bench.throughput --backend mjx --body $BODIES --batch $BATCHES \
@@ -21,4 +23,4 @@ if [ -n "${ARM_PHYSICS:-}" ]; then  # what the table-top physics costs (bench/ar
     --variants $ARM_PHYSICS --out "$RES"
   echo "arm physics rc=$?"
 fi
-tar czf "$OUT/results.tgz" -C "$RES" . && ls -la "$RES"
+ls -la "$RES"
