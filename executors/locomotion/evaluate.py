@@ -114,7 +114,8 @@ class MjxRunner:
         t = time.time()
         rec = np.asarray(jax.block_until_ready(self._compiled(self.phys.model, data, cmds)))[:E]
         run_s = time.time() - t
-        return rec, {**timing, "run_s": run_s, "policy_s": 0.0, "physics_steps": E * T * self.nsub}
+        # physics steps as simulated, padding included: the rate is the engine's
+        return rec, {**timing, "run_s": run_s, "policy_s": 0.0, "physics_steps": self.batch * T * self.nsub}
 
 
 class CRunner:
@@ -197,6 +198,7 @@ def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Pat
              show_progress: bool = False) -> tuple[dict, np.ndarray, np.ndarray]:
     """Run ``episodes`` in chunks of ``chunk``. With ``partial`` (a folder), each finished chunk is kept
     there until the whole evaluation is done, and a rerun with the same settings skips the chunks kept."""
+    import jax
     from tqdm import tqdm
     from envs_mjx.go2 import constants as C
     from executors.locomotion.policy import DEFAULT_PARAMS, Go2Policy
@@ -234,7 +236,6 @@ def evaluate(backend: str, episodes: int, seconds: float, seed: int, params: Pat
         if not any(partial.parent.iterdir()):
             partial.parent.rmdir()
     rec = np.concatenate(recs)
-    import jax
     timing = {"device": "cpu (C engine)" if backend == "mujoco" else str(jax.devices()[0].device_kind),
               "chunk": chunk, "chunks_resumed": resumed,
               **{k: float(sum(t.get(k, 0.0) for t in timings))
