@@ -89,9 +89,13 @@ class JoystickConfig:
     # Perturbations: a velocity kick on the trunk every push_interval_s.
     push_interval_s: tuple = (4.0, 9.0)
     push_speed: float = 0.5
-    # Fall: trunk below this height or tilted more than acos(min_up) from upright.
+    # Fall: trunk below this height or tilted more than acos(min_up) from upright; or diverged
+    # physics: a speed above max_qvel (m/s, rad/s; the Go2's joints top out near 30 rad/s) or NaN.
+    # MJX does not reset a state that blows up, and its huge finite observations would ruin the
+    # observation normaliser of every environment (measured: an H100 run collapsed after 40M steps).
     fall_height: float = 0.15
     min_up: float = 0.5
+    max_qvel: float = 100.0
     base_height_target: float = 0.27
     tracking_sigma: float = 0.25
     max_foot_height: float = 0.08
@@ -294,8 +298,8 @@ class Go2Joystick(Env):
         feet_vel = (feet_pos - info["feet_pos"]) / cfg.ctrl_dt
         feet_z = feet_pos[:, 2]
         contact = feet_z < FOOT_RADIUS + 0.005  # the foot sites sit at the foot spheres' centres
-        finite = jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all()
-        fall = (qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~finite
+        sane = jnp.isfinite(qpos).all() & (jnp.abs(qvel) < cfg.max_qvel).all()  # False on NaN too
+        fall = (qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~sane
         cmd = info["command"]
 
         # Gait bookkeeping (air time, swing peak) for the foot rewards.

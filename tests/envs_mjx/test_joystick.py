@@ -89,6 +89,12 @@ def test_env_steps_under_brax_wrappers_with_domain_randomisation():
     assert not bool(s.done.any())  # the home pose stands
     assert float(s.reward.min()) >= 0.0
     assert set(s.metrics) >= {"lin_vel_err_per_step", "ang_vel_err_per_step"}
+    # Diverged physics (huge but finite speeds, as MJX leaves them: here a trunk flung upwards, still
+    # upright and above fall height) ends the episode as a fall; brisk but sane speeds do not.
+    qvel = s.pipeline_state.qvel.at[:, 2].set(jnp.array([0.0, 1e3, 0.5, 1e3]))
+    qvel = qvel.at[:, 6:].add(jnp.array([0.0, 0.0, 10.0, 0.0])[:, None])
+    s = step(s.replace(pipeline_state=s.pipeline_state.replace(qvel=qvel)), jnp.zeros((B, env.action_size)))
+    np.testing.assert_array_equal(np.asarray(s.done), [0.0, 1.0, 0.0, 1.0])
     sys_v = w.env.env._sys_v  # per-env physics draws differ
     assert float(jnp.std(sys_v.body_mass[:, 1])) > 0 and float(jnp.std(sys_v.actuator_gainprm[:, 0, 0])) > 0
     np.testing.assert_allclose(sys_v.actuator_biasprm[:, :, 1], -sys_v.actuator_gainprm[:, :, 0])
