@@ -23,6 +23,7 @@ import numpy as np
 
 from adahvla_jax.segment import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
+from envs_mjx.physics import sane
 from executors.base import Frames
 
 TICKS = C.DECISION_STEPS // C.TICK_STEPS
@@ -80,8 +81,7 @@ def _mjx_program(env, executor, ik):
 
         seg0, depth0, _ = frame
         (data, es, seg, depth), (sk, poses, gids) = jax.lax.scan(tick, (data, es, seg0, depth0), jnp.arange(TICKS))
-        finite = jnp.isfinite(data.qpos).all(axis=1) & jnp.isfinite(data.qvel).all(axis=1)
-        return data, es, (seg, depth, gids[-1]), sk, poses, finite
+        return data, es, (seg, depth, gids[-1]), sk, poses, sane(data.qpos, data.qvel, jnp)
 
     return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
@@ -134,7 +134,7 @@ class CArmSegment:
             skills.append(np.asarray(es.skill.skill))
             poses.append(np.asarray(self._ee(phys.qpos(state))))
         qpos = np.array(phys.qpos(state))
-        finite = np.isfinite(state).all(axis=1)
+        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state))
         stopped, failed = (np.asarray(x) for x in jax.device_get((es.stopped, es.failed)))
         return (state, es, (seg, depth, gid)), ArmBoundary(np.stack(skills), np.stack(poses), seg, depth, gid,
                                                            qpos, stopped, failed, finite)

@@ -179,7 +179,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
             carry, finite, records = world.run(carry, query, ctx, was_active)
             for b in np.flatnonzero(was_active):
                 if not finite[b]:
-                    fail(b, "failed", f"physics: non-finite state in the segment after R_{R} "
+                    fail(b, "failed", f"physics: non-finite or diverged state in the segment after R_{R} "
                                       f"(t={t:.1f}-{t + dt:.1f} s)")
                     continue
                 if evidence is not None:

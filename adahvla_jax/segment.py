@@ -22,6 +22,7 @@ import numpy as np
 
 from adahvla_jax.sharding import local_mesh, shard
 from envs_mjx.go2 import constants as C
+from envs_mjx.physics import sane
 from executors.base import Context, Frames, command
 
 
@@ -74,8 +75,7 @@ def _mjx_program(env, executor, loco):
         seg0, depth0, _ = frame
         (data, es, seg, depth), (actions, poses, gids) = jax.lax.scan(
             tick, (data, es, seg0, depth0), jnp.arange(C.TICKS_PER_DECISION))
-        finite = jnp.isfinite(data.qpos).all(axis=1) & jnp.isfinite(data.qvel).all(axis=1)
-        return data, es, (seg, depth, gids[-1]), actions, poses, finite
+        return data, es, (seg, depth, gids[-1]), actions, poses, sane(data.qpos, data.qvel, jnp)
 
     return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
@@ -178,7 +178,7 @@ class CSegment:
             seg, depth, gid = env.frames_host(state, active)
             actions.append(np.asarray(action))
             poses.append(np.asarray(env.pose2d(phys.qpos(state))))
-        finite = np.isfinite(state).all(axis=1)
+        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state))
         return (state, es, (seg, depth, gid)), Boundary(np.stack(actions), np.stack(poses), seg, depth,
                                                         gid, finite)
 

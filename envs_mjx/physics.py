@@ -21,6 +21,14 @@ import numpy as np
 
 BACKENDS = ("mjx", "mujoco")
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
+# A speed (m/s or rad/s, any degree of freedom) far above anything these robots or their objects
+# do. MJX leaves a blown-up state finite but huge (seen at 1e6-1e13); the C engine resets it.
+MAX_SPEED = 1e3
+
+
+def sane(qpos, qvel, xp=np, max_speed: float = MAX_SPEED):
+    """Per instance [B]: every position finite and every speed below max_speed (NaN fails)."""
+    return xp.isfinite(qpos).all(axis=-1) & (xp.abs(qvel) < max_speed).all(axis=-1)
 
 
 def default_backend() -> str:

@@ -35,6 +35,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from envs_mjx.go2.proprio import OBS_BLOCKS, PRIVILEGED_EXTRA, base_state, policy_obs  # noqa: F401
+from envs_mjx.physics import sane
 
 FEET = ("FL", "FR", "RL", "RR")
 FOOT_RADIUS = 0.0175
@@ -298,8 +299,7 @@ class Go2Joystick(Env):
         feet_vel = (feet_pos - info["feet_pos"]) / cfg.ctrl_dt
         feet_z = feet_pos[:, 2]
         contact = feet_z < FOOT_RADIUS + 0.005  # the foot sites sit at the foot spheres' centres
-        sane = jnp.isfinite(qpos).all() & (jnp.abs(qvel) < cfg.max_qvel).all()  # False on NaN too
-        fall = (qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~sane
+        fall = (qpos[2] < cfg.fall_height) | (-gravity[2] < cfg.min_up) | ~sane(qpos, qvel, jnp, cfg.max_qvel)
         cmd = info["command"]
 
         # Gait bookkeeping (air time, swing peak) for the foot rewards.

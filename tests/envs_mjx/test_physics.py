@@ -88,6 +88,18 @@ def test_c_engine_blow_up_is_reported_not_hidden():
     assert not np.isfinite(s[1]).all()
 
 
+def test_a_diverged_state_is_not_sane_though_finite(both):
+    from envs_mjx.physics import MAX_SPEED, sane
+    _, x = both
+    d = x.init()
+    d = d.replace(qvel=d.qvel.at[1].set(1e5))  # finite but absurd: MJX steps it without a NaN
+    d = jax.jit(lambda m, dd, u: x.physics.step(m, dd, u, x.nsub))(x.physics.model, d, jnp.zeros((3, x.model.nu)))
+    assert bool(jnp.isfinite(d.qpos).all()) and bool(jnp.isfinite(d.qvel).all())
+    np.testing.assert_array_equal(np.asarray(sane(d.qpos, d.qvel, jnp)), [True, False, True])
+    q, v = np.zeros((3, 2)), np.array([[0.5, -2.0], [MAX_SPEED * 2, 0.0], [np.nan, 0.0]])
+    np.testing.assert_array_equal(sane(q, v), [True, False, False])
+
+
 def test_go2_stance_holds_on_the_c_engine():
     c = _batch("mujoco", body="go2", n=1)
     s = c.init()
