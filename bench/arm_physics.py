@@ -12,6 +12,12 @@ moved (p95 / max over objects and instances, mm), and NaN instances. A variant c
 model handed to ``mjx.put_model``; ``no-box-box`` is a diagnostic (it drops every box-box pair,
 which no real scene may do), the rest are candidate settings. Results are appended to the JSON
 after each variant, so a run that is cut short keeps what it measured.
+
+``--expert`` adds what a variant does to the tasks: the oracle expert (``executors.arena_expert``)
+on all 50 instances of each level, on the C engine (which honours condim, damping and solver
+iterations, and ignores MJX's pair and contact caps); ``--expert-only`` skips the MJX timing
+(a CPU host). Angular damping on the objects' free joints (``*-damped``) stands in for the rolling
+friction that condim 3 drops: without it a released sphere rolls on (oracle L1 56 %, C engine).
 """
 
 from __future__ import annotations
@@ -46,6 +52,14 @@ def _solver(iterations: int, ls: int):
     return apply
 
 
+def _rolling_damping(damping: float):
+    def apply(m, slots):
+        for slot, _ in C.OBJECT_SLOTS:
+            dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{slot}_free")]
+            m.dof_damping[dof + 3:dof + 6] = damping
+    return apply
+
+
 def _no_box_box(m, slots):
     box = mujoco.mjtGeom.mjGEOM_BOX
     for g in range(m.ngeom):  # objects keep their pairs with everything that is not a box
@@ -68,7 +82,37 @@ VARIANTS = {
     "no-box-box": [_no_box_box],
     "pairs8-contacts16-iters3": [lambda m, s: _numeric(m, "max_geom_pairs", 8),
                                  lambda m, s: _numeric(m, "max_contact_points", 16), _solver(3, 5)],
+    "condim3-damped": [_object_condim(3), _rolling_damping(0.002)],
+    # every cut that keeps objects at rest (one Newton iteration does not), at once
+    "lean": [lambda m, s: _numeric(m, "max_geom_pairs", 8), lambda m, s: _numeric(m, "max_contact_points", 16),
+             _solver(3, 5), _object_condim(3), _rolling_damping(0.002)],
 }
+
+
+def variant_scene(name: str):
+    """(MjModel, Slots): the shipped table-top scene with variant ``name`` applied to a copy."""
+    from envs_mjx.panda import world
+    base, slots = world.build_model()
+    m = copy.deepcopy(base)
+    for tweak in VARIANTS[name]:
+        tweak(m, slots)
+    return m, slots
+
+
+def expert_check(name: str, suites=("arena-lh-l1", "arena-lh-l2")) -> dict:
+    """The oracle expert's success and stage rates on every instance of each suite, C engine."""
+    from envs_mjx.panda import suite
+    from envs_mjx.panda.batch import BatchConfig, PandaBatch
+    from executors.arena_expert import run_expert
+    scene, out = variant_scene(name), {}
+    for s in suites:
+        t = now()
+        res = run_expert(PandaBatch(BatchConfig(backend="mujoco", width=8, height=6), suite.load(s)["instances"],
+                                    scene=scene))
+        out[s] = {"success_rate": float(np.mean(res["success"])), "n": int(len(res["success"])),
+                  "stage_rate": float(res["stages_done"].sum() / max(1, res["n_stages"].sum())),
+                  "wall_s": now() - t}
+    return out
 
 
 def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> dict:
@@ -81,10 +125,8 @@ def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> di
     from envs_mjx.panda.batch import make_camera
     from envs_mjx.physics import MjxPhysics
 
-    base, slots = world.build_model()
-    m = copy.deepcopy(base)
-    for tweak in VARIANTS[name]:
-        tweak(m, slots)
+    base, _ = world.build_model()
+    m, slots = variant_scene(name)
     pool = registry.load_suite(suite_name)["instances"]
     per = [world.instance_arrays(base, slots, pool[b % len(pool)]) for b in range(batch)]
     fields = {k: np.stack([p[0][k] for p in per]) for k in world.LAYOUT_FIELDS}
@@ -128,6 +170,8 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="NAME",
                     help=f"of: {', '.join(VARIANTS)}")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
+    ap.add_argument("--expert", action="store_true", help="also the oracle expert's success per variant (C engine)")
+    ap.add_argument("--expert-only", action="store_true", help="only the oracle expert's success, no MJX timing")
     args = ap.parse_args(argv)
     prepare_jax()
     from bench.common import device_info
@@ -135,14 +179,17 @@ def main(argv=None) -> int:
     info = device_info()
     name = info["device_kind"] if info["platform"] == "gpu" else info["cpu_model"]
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"{slug(name)}_mjx_panda_physics_B{args.batch}.json"
+    path = args.out / (f"{slug(name)}_panda_physics_expert.json" if args.expert_only
+                       else f"{slug(name)}_mjx_panda_physics_B{args.batch}.json")
     rec = {"device": info, "suite": args.suite, "batch": args.batch, "variants": []}
     for v in args.variants:
-        r = measure(v, args.batch, args.steps, args.reps, args.suite)
+        r = {"variant": v} if args.expert_only else measure(v, args.batch, args.steps, args.reps, args.suite)
+        if args.expert or args.expert_only:
+            r["expert"] = expert_check(v)
         rec["variants"].append(r)
         path.write_text(json.dumps(rec, indent=1))
         print(json.dumps({k: r[k] for k in ("variant", "steps_per_s", "compile_s", "ncon", "nefc",
-                                              "rest_moved_mm", "nan_instances")}), flush=True)
+                                              "rest_moved_mm", "nan_instances", "expert") if k in r}), flush=True)
     return 0
 
 

@@ -46,11 +46,12 @@ class PandaBatch(CameraBatch):
     SKY = np.array([0.80, 0.82, 0.85], np.float32)
     FALLOFF, AMBIENT = 4.0, 0.45
 
-    def __init__(self, config: BatchConfig, instances: list[dict]):
+    def __init__(self, config: BatchConfig, instances: list[dict], scene: tuple | None = None):
+        """scene: (MjModel, Slots) to use instead of ``world.build_model()`` (a physics variant of it)."""
         check_backend(config.backend)
         self.config = config
         self.instances = instances
-        self.model, self.slots = world.build_model()
+        self.model, self.slots = scene or world.build_model()
         per = [world.instance_arrays(self.model, self.slots, i) for i in instances]
         fields = {k: np.stack([p[0][k] for p in per]) for k in world.LAYOUT_FIELDS}
         self.seg_table = np.stack([p[1] for p in per])  # [B, ngeom]

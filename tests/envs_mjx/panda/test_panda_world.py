@@ -66,3 +66,17 @@ def test_camera_sees_the_scene(everything):
     assert (seg == C.SEG_TABLE).any(axis=(1, 2)).all()
     assert (seg >= C.SEG_OBJECT_BASE).any(axis=(1, 2)).mean() > 0.9
     assert b.rgb(gid, depth).shape == (b.batch, 12, 16, 3)
+
+
+def test_a_batch_runs_the_scene_it_is_given():
+    import copy
+    base, slots = world.build_model()
+    variant = copy.deepcopy(base)
+    variant.geom_condim[list(slots.object_geom)] = 3
+    insts = suite.load("arena-lh-l1")["instances"][:2]
+    b = PandaBatch(BatchConfig(width=8, height=6), insts, scene=(variant, slots))
+    try:
+        assert b.model is variant and (b.model.geom_condim[list(slots.object_geom)] == 3).all()
+        assert (world.build_model()[0].geom_condim[list(slots.object_geom)] == 6).all()  # the shipped scene
+    finally:
+        b.close()
