@@ -107,8 +107,11 @@ def expert_check(name: str, suites=("arena-lh-l1", "arena-lh-l2")) -> dict:
     scene, out = variant_scene(name), {}
     for s in suites:
         t = now()
-        res = run_expert(PandaBatch(BatchConfig(backend="mujoco", width=8, height=6), suite.load(s)["instances"],
-                                    scene=scene))
+        batch = PandaBatch(BatchConfig(backend="mujoco", width=8, height=6), suite.load(s)["instances"], scene=scene)
+        try:  # closed: C-engine thread pools left open stalled a later MJX run (XLA CPU)
+            res = run_expert(batch)
+        finally:
+            batch.close()
         out[s] = {"success_rate": float(np.mean(res["success"])), "n": int(len(res["success"])),
                   "stage_rate": float(res["stages_done"].sum() / max(1, res["n_stages"].sum())),
                   "wall_s": now() - t}
