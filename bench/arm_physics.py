@@ -70,6 +70,14 @@ def _no_box_box(m, slots):
             m.geom_contype[g] = 0
 
 
+def _pairs8(m, slots):
+    _numeric(m, "max_geom_pairs", 8)
+
+
+def _contacts16(m, slots):
+    _numeric(m, "max_contact_points", 16)
+
+
 VARIANTS = {
     "base": [],
     "iters3": [_solver(3, 5)],
@@ -77,15 +85,13 @@ VARIANTS = {
     "elliptic": [lambda m, s: setattr(m.opt, "cone", mujoco.mjtCone.mjCONE_ELLIPTIC)],
     "blocks-condim3": [_object_condim(3, ("box",))],
     "condim3": [_object_condim(3)],
-    "pairs8": [lambda m, s: _numeric(m, "max_geom_pairs", 8)],
-    "contacts16": [lambda m, s: _numeric(m, "max_contact_points", 16)],
+    "pairs8": [_pairs8],
+    "contacts16": [_contacts16],
     "no-box-box": [_no_box_box],
-    "pairs8-contacts16-iters3": [lambda m, s: _numeric(m, "max_geom_pairs", 8),
-                                 lambda m, s: _numeric(m, "max_contact_points", 16), _solver(3, 5)],
+    "pairs8-contacts16-iters3": [_pairs8, _contacts16, _solver(3, 5)],
     "condim3-damped": [_object_condim(3), _rolling_damping(0.002)],
     # every cut that keeps objects at rest (one Newton iteration does not), at once
-    "lean": [lambda m, s: _numeric(m, "max_geom_pairs", 8), lambda m, s: _numeric(m, "max_contact_points", 16),
-             _solver(3, 5), _object_condim(3), _rolling_damping(0.002)],
+    "lean": [_pairs8, _contacts16, _solver(3, 5), _object_condim(3), _rolling_damping(0.002)],
 }
 
 

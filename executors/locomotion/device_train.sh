@@ -19,7 +19,7 @@ echo "train rc=$?"
 newest=$(ls -d "$RUN"/checkpoints/run*/[0-9]* 2>/dev/null | sort -V | tail -1)
 (cd "$RUN" && tar czf "$OUT/run.tgz" --exclude ./checkpoints . ${newest:+"${newest#$RUN/}"})
 if [ "$EPISODES" -gt 0 ]; then  # 0: train only
-  python3 -m executors.locomotion.evaluate --backend mjx --episodes "$EPISODES" --params "$RUN/params.msgpack" --chunk "$EPISODES" --no-bar \
-    --out "$OUT"
+  python3 -m executors.locomotion.evaluate --backend mjx --episodes "$EPISODES" --params "$RUN/params.msgpack" \
+    --chunk "$EPISODES" --no-bar --out "$OUT"
   echo "eval rc=$?"
 fi

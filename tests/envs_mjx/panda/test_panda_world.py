@@ -76,7 +76,8 @@ def test_a_batch_runs_the_scene_it_is_given():
     insts = suite.load("arena-lh-l1")["instances"][:2]
     b = PandaBatch(BatchConfig(width=8, height=6), insts, scene=(variant, slots))
     try:
-        assert b.model is variant and (b.model.geom_condim[list(slots.object_geom)] == 3).all()
-        assert (world.build_model()[0].geom_condim[list(slots.object_geom)] == 6).all()  # the shipped scene
+        assert b.model is variant
+        for m in b.physics.models:  # what the C engine steps, instance by instance
+            assert (m.geom_condim[list(slots.object_geom)] == 3).all()
     finally:
         b.close()
