@@ -15,8 +15,8 @@ after each variant, so a run that is cut short keeps what it measured.
 
 ``--expert`` adds what a variant does to the tasks: the oracle expert (``executors.arena_expert``)
 on all 50 instances of each level, on the C engine (which honours condim, damping and solver
-iterations, and ignores MJX's pair and contact caps); ``--expert-only`` skips the MJX timing
-(a CPU host). Angular damping on the objects' free joints (``*-damped``) stands in for the rolling
+iterations, and ignores MJX's pair and contact caps) or, with ``--expert-backend mjx``, on MJX
+(which honours the caps too; slow on a CPU); ``--expert-only`` skips the MJX timing. Angular damping on the objects' free joints (``*-damped``) stands in for the rolling
 friction that condim 3 drops: without it a released sphere rolls on (oracle L1 56 %, C engine).
 """
 
@@ -105,22 +105,22 @@ def variant_scene(name: str):
     return m, slots
 
 
-def expert_check(name: str, suites=("arena-lh-l1", "arena-lh-l2")) -> dict:
-    """The oracle expert's success and stage rates on every instance of each suite, C engine."""
+def expert_check(name: str, suites=("arena-lh-l1", "arena-lh-l2"), backend: str = "mujoco") -> dict:
+    """The oracle expert's success and stage rates on every instance of each suite."""
     from envs_mjx.panda import suite
     from envs_mjx.panda.batch import BatchConfig, PandaBatch
     from executors.arena_expert import run_expert
     scene, out = variant_scene(name), {}
     for s in suites:
         t = now()
-        batch = PandaBatch(BatchConfig(backend="mujoco", width=8, height=6), suite.load(s)["instances"], scene=scene)
+        batch = PandaBatch(BatchConfig(backend=backend, width=8, height=6), suite.load(s)["instances"], scene=scene)
         try:  # closed: C-engine thread pools left open stalled a later MJX run (XLA CPU)
             res = run_expert(batch)
         finally:
             batch.close()
         out[s] = {"success_rate": float(np.mean(res["success"])), "n": int(len(res["success"])),
                   "stage_rate": float(res["stages_done"].sum() / max(1, res["n_stages"].sum())),
-                  "wall_s": now() - t}
+                  "backend": backend, "wall_s": now() - t}
     return out
 
 
@@ -181,6 +181,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     ap.add_argument("--expert", action="store_true", help="also the oracle expert's success per variant (C engine)")
     ap.add_argument("--expert-only", action="store_true", help="only the oracle expert's success, no MJX timing")
+    ap.add_argument("--expert-backend", choices=("mujoco", "mjx"), default="mujoco",
+                    help="physics the oracle expert runs on (mjx honours the MJX-only pair and contact caps)")
     args = ap.parse_args(argv)
     prepare_jax()
     from bench.common import device_info
@@ -188,13 +190,14 @@ def main(argv=None) -> int:
     info = device_info()
     name = info["device_kind"] if info["platform"] == "gpu" else info["cpu_model"]
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / (f"{slug(name)}_panda_physics_expert.json" if args.expert_only
+    tag = "" if args.expert_backend == "mujoco" else f"_{args.expert_backend}"
+    path = args.out / (f"{slug(name)}_panda_physics_expert{tag}.json" if args.expert_only
                        else f"{slug(name)}_mjx_panda_physics_B{args.batch}.json")
     rec = {"device": info, "suite": args.suite, "batch": args.batch, "variants": []}
     for v in args.variants:
         r = {"variant": v} if args.expert_only else measure(v, args.batch, args.steps, args.reps, args.suite)
         if args.expert or args.expert_only:
-            r["expert"] = expert_check(v)
+            r["expert"] = expert_check(v, backend=args.expert_backend)
         rec["variants"].append(r)
         path.write_text(json.dumps(rec, indent=1))
         print(json.dumps({k: r[k] for k in ("variant", "steps_per_s", "compile_s", "ncon", "nefc",

@@ -1,19 +1,82 @@
-"""Process-level JAX set-up that must run before JAX starts (CLI entry points call it)."""
+"""Process-level JAX set-up: XLA flags that must be set before JAX starts (CLI entry points call
+``prepare_jax``), and a CPU lowering fix that ``MjxPhysics`` applies when it is built."""
 
 from __future__ import annotations
 
+import math
 import os
 from importlib import metadata
+
+# jaxlib's CPU LAPACK kernels split a batch over XLA's intra-op threads once
+# batch x (a kernel's cost per matrix) reaches this many (read from jaxlib 0.10's lapack_kernels).
+LAPACK_FANOUT_COST = 200_000
+
+
+def _old_jaxlib() -> bool:
+    """jaxlib < 0.11, the version this CPU host and CI install (the GPU machines have newer)."""
+    try:
+        return tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2]) < (0, 11)
+    except (metadata.PackageNotFoundError, ValueError):
+        return False
 
 
 def prepare_jax() -> None:
     """MJX on a CPU needs --xla_cpu_use_fusion_emitters=false for deep kinematic chains (the
     Panda's 9 links: ~30 steps/s without it, 14k with it). The XLA of jaxlib >= 0.11 (the GPU
-    machines) rejects the flag as unknown, so it is set only for older jaxlibs."""
-    try:
-        old = tuple(int(x) for x in metadata.version("jaxlib").split(".")[:2]) < (0, 11)
-    except (metadata.PackageNotFoundError, ValueError):
-        old = False
+    machines) rejects the flag as unknown, so it is set only for older jaxlibs. Also
+    ``inline_lapack``."""
     flags = os.environ.get("XLA_FLAGS", "")
-    if old and "--xla_cpu_use_fusion_emitters" not in flags:
+    if _old_jaxlib() and "--xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+    inline_lapack()
+
+
+_inlined = False
+
+
+def inline_lapack() -> None:
+    """Keep jaxlib < 0.11's CPU Cholesky and triangular solves from deadlocking.
+
+    Over a large enough batch, those LAPACK kernels hand slices of it to XLA's intra-op thread
+    pool and block that pool thread until the slices are done. A program that runs as many such
+    calls at once as the pool has threads waits for ever: MJX's step has independent batched
+    Cholesky factorisations (the mass matrix, the implicit integrator's, the Newton solver's),
+    and on a 2-core host the Panda scene hung from 7 instances up (46 dofs: 32k per matrix).
+    jaxlib 0.11 runs those slices inline. Here each call is lowered as a sequence of calls on
+    batch slices below the hand-off size, which run inline and cannot wait on the pool."""
+    global _inlined
+    if _inlined or not _old_jaxlib():
+        return
+    from jax._src.interpreters import mlir
+    from jax._src.lax import linalg
+
+    cost = {  # per matrix, as the kernels estimate it (at least)
+        linalg.cholesky_p: lambda a: a.shape[-1] ** 3 // 3,
+        linalg.triangular_solve_p: lambda a, b: b.shape[-2] * b.shape[-1] * max(b.shape[-2:]),
+    }
+    cpu = mlir._platform_specific_lowerings["cpu"]
+    for prim, per_matrix in cost.items():
+        if prim in cpu:
+            mlir.register_lowering(prim, _sliced(prim, cpu[prim].rule, per_matrix), platform="cpu")
+    _inlined = True
+
+
+def _sliced(prim, rule, per_matrix):
+    from jax._src.interpreters import mlir
+
+    def lower(ctx, *operands, **params):
+        avals = ctx.avals_in
+        batch = avals[0].shape[:-2]
+        n = math.prod(batch)
+        chunk = max(1, (LAPACK_FANOUT_COST - 1) // max(1, per_matrix(*avals)))
+        if n <= chunk:
+            return rule(ctx, *operands, **params)
+
+        def sliced(*xs):
+            import jax.numpy as jnp
+            flat = [x.reshape((n, *x.shape[len(batch):])) for x in xs]
+            parts = [prim.bind(*(f[i:i + chunk] for f in flat), **params) for i in range(0, n, chunk)]
+            out = jnp.concatenate(parts)
+            return out.reshape((*batch, *out.shape[1:]))
+        return mlir.lower_fun(sliced, multiple_results=False)(ctx, *operands)
+    return lower

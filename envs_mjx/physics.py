@@ -64,6 +64,9 @@ class MjxPhysics:
         import jax
         import jax.numpy as jnp
         from mujoco import mjx
+
+        from envs_mjx.jax_setup import inline_lapack
+        inline_lapack()  # batched Cholesky on a small CPU host deadlocks without it
         self.mj_model = model
         self.batch = len(next(iter(fields.values())))
         base = mjx.put_model(model)

@@ -35,6 +35,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from envs_mjx.go2.proprio import OBS_BLOCKS, PRIVILEGED_EXTRA, base_state, policy_obs  # noqa: F401
+from envs_mjx.jax_setup import inline_lapack
 from envs_mjx.physics import sane
 
 FEET = ("FL", "FR", "RL", "RR")
@@ -199,6 +200,7 @@ class Go2Joystick(Env):
     def __init__(self, config: JoystickConfig = JoystickConfig()):
         self.config = config
         self.mj_model = build_model(config.sim_dt, config.contacts)
+        inline_lapack()
         self.sys = mjx.put_model(self.mj_model)  # `sys`: what brax's domain randomisation replaces
         self.c = constants(self.mj_model)
         self.nsub = int(round(config.ctrl_dt / config.sim_dt))
