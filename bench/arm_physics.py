@@ -2,7 +2,7 @@
 physics-budget variants, each with a check that the objects still rest where they were put.
 
     python -m bench.arm_physics --batch 4096 --out $OUT                  # on a GPU
-    python -m bench.arm_physics --batch 16 --steps 20 --variants base iters3   # a quick CPU look
+    python -m bench.arm_physics --batch 16 --steps 20 --variants base condim6-iters5   # a quick CPU look
 
 Every variant starts from the shipped scene (``envs_mjx.panda.world.build_model``) with the
 suite's per-instance layouts, holds the home pose and steps ``--steps`` control steps of physics
@@ -16,8 +16,7 @@ after each variant, so a run that is cut short keeps what it measured.
 ``--expert`` adds what a variant does to the tasks: the oracle expert (``executors.arena_expert``)
 on all 50 instances of each level, on the C engine (which honours condim, damping and solver
 iterations, and ignores MJX's pair and contact caps) or, with ``--expert-backend mjx``, on MJX
-(which honours the caps too; slow on a CPU); ``--expert-only`` skips the MJX timing. Angular damping on the objects' free joints (``*-damped``) stands in for the rolling
-friction that condim 3 drops: without it a released sphere rolls on (oracle L1 56 %, C engine).
+(which honours the caps too; slow on a CPU); ``--expert-only`` skips the MJX timing.
 """
 
 from __future__ import annotations
@@ -52,7 +51,7 @@ def _solver(iterations: int, ls: int):
     return apply
 
 
-def _rolling_damping(damping: float):
+def _spin_damping(damping: float):
     def apply(m, slots):
         for slot, _ in C.OBJECT_SLOTS:
             dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{slot}_free")]
@@ -80,18 +79,17 @@ def _contacts16(m, slots):
 
 VARIANTS = {
     "base": [],
-    "iters3": [_solver(3, 5)],
+    # the scene shipped until session 9: condim 6 (rolling friction), no damping, 5 iterations
+    "condim6-iters5": [_object_condim(6), _spin_damping(0.0), _solver(5, 8)],
+    "undamped": [_spin_damping(0.0)],  # condim 3 alone: released fruit rolls on
+    "iters5": [_solver(5, 8)],
     "iters1": [_solver(1, 4)],
     "elliptic": [lambda m, s: setattr(m.opt, "cone", mujoco.mjtCone.mjCONE_ELLIPTIC)],
-    "blocks-condim3": [_object_condim(3, ("box",))],
-    "condim3": [_object_condim(3)],
     "pairs8": [_pairs8],
     "contacts16": [_contacts16],
     "no-box-box": [_no_box_box],
-    "pairs8-contacts16-iters3": [_pairs8, _contacts16, _solver(3, 5)],
-    "condim3-damped": [_object_condim(3), _rolling_damping(0.002)],
-    # every cut that keeps objects at rest (one Newton iteration does not), at once
-    "lean": [_pairs8, _contacts16, _solver(3, 5), _object_condim(3), _rolling_damping(0.002)],
+    "condim6-pairs8-contacts16-iters3": [_object_condim(6), _spin_damping(0.0), _pairs8, _contacts16],
+    "lean": [_pairs8, _contacts16],  # MJX's caps halved (MJX oracle L2 72 %: contacts dropped)
 }
 
 

@@ -26,6 +26,7 @@ OBJECT_SLOTS = (("sphere0", "sphere"), ("sphere1", "sphere"), ("capsule0", "caps
 N_OBJECTS = len(OBJECT_SLOTS)
 BLOCK_HALF = 0.022
 OBJECT_MASS = 0.08
+OBJECT_SPIN_DAMPING = 0.002  # N·m·s/rad on each object's rotational dofs (world.py)
 
 # Catalogue: name -> (geom type, size [r] or [r, half-length], rgb). Blocks: colour names.
 FRUIT = {

@@ -12,9 +12,12 @@ Why the structure looks like this:
   front and its handle; environment parts never meet each other or the robot's links.
   Menagerie's collision meshes are contype 0 anyway; they are dropped so the camera may see the
   robot's primitive geoms (group 3) without casting rays at meshes.
-- Objects have condim 6 (torsional and rolling friction): with condim 3 a released sphere or a
+- Objects have condim 3 (sliding friction) and a small angular damping on their free joints in
+  place of condim 6's torsional and rolling friction: with condim 3 alone a released sphere or a
   capsule on its side keeps rolling, off plates and block tops (the oracle expert's L1 success
-  went from 56 % to 90 % with it).
+  56 %). The damping stops a pushed sphere about as fast as rolling friction did, keeps the
+  oracle where condim 6 had it (92 / 98 % on L1 / L2 against 88 / 96 %, on MJX as on the C
+  engine) and cuts MJX's constraint rows from 431 to 139 (``bench/arm_physics.py``).
 - Per-instance data is confined to LAYOUT_FIELDS: container poses are body_pos of static bodies,
   fruit sizes are sphere/capsule geom_size (box sizes would be frozen into MJX's convex meshes),
   colours are geom_rgba; object poses and the drawer's slide are initial qpos.
@@ -147,7 +150,7 @@ def _objects(wb):
         size = [C.BLOCK_HALF] * 3 if kind == "box" else ([0.03, 0, 0] if kind == "sphere" else [0.02, 0.03, 0])
         body.add_geom(name=slot, type=_TYPES[kind], size=size, rgba=[1, 1, 1, 1], mass=C.OBJECT_MASS,
                       contype=C.BIT_OBJECT, conaffinity=C.BIT_ENV | C.BIT_OBJECT | C.BIT_GRIPPER,
-                      condim=6, friction=[1.0, 0.03, 0.003], solref=[0.01, 1], group=1)
+                      condim=3, friction=[1.0, 0.03, 0.003], solref=[0.01, 1], group=1)
 
 
 @lru_cache(maxsize=None)
@@ -157,8 +160,9 @@ def build_model() -> tuple[mujoco.MjModel, Slots]:
     spec.option.timestep = C.TIMESTEP
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     # Menagerie's commented-out MJX option line: one Newton iteration (the scene's default) lets
-    # a capsule lying on the table chatter and jump at this timestep; five keep it at rest.
-    spec.option.iterations, spec.option.ls_iterations = 5, 8
+    # a capsule lying on the table chatter and jump at this timestep (and sent 6 of 16 instances
+    # to NaN); three keep resting objects within 1.3 mm.
+    spec.option.iterations, spec.option.ls_iterations = 3, 5
     for g in list(spec.geoms):
         if g.type == mujoco.mjtGeom.mjGEOM_MESH and g.group == 3:  # contype-0 collision meshes
             spec.delete(g)
@@ -186,6 +190,9 @@ def build_model() -> tuple[mujoco.MjModel, Slots]:
     # default sizes; per-instance fruit sizes would make it cull real contacts.
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     model = spec.compile()
+    for slot, _ in C.OBJECT_SLOTS:  # rotational dofs only: a free joint's damping would damp all six
+        dof = model.jnt_dofadr[model.joint(f"{slot}_free").id]
+        model.dof_damping[dof + 3:dof + 6] = C.OBJECT_SPIN_DAMPING
     gid = lambda n: model.geom(n).id  # noqa: E731
     bid = lambda n: model.body(n).id  # noqa: E731
     cont = tuple(tuple(g for g in range(model.ngeom) if model.geom_bodyid[g] == bid(n)) for n in C.CONTAINER_NAMES)

@@ -72,12 +72,12 @@ def test_a_batch_runs_the_scene_it_is_given():
     import copy
     base, slots = world.build_model()
     variant = copy.deepcopy(base)
-    variant.geom_condim[list(slots.object_geom)] = 3
+    variant.geom_condim[list(slots.object_geom)] = 6  # the shipped scene has 3
     insts = suite.load("arena-lh-l1")["instances"][:2]
     b = PandaBatch(BatchConfig(width=8, height=6), insts, scene=(variant, slots))
     try:
         assert b.model is variant
         for m in b.physics.models:  # what the C engine steps, instance by instance
-            assert (m.geom_condim[list(slots.object_geom)] == 3).all()
+            assert (m.geom_condim[list(slots.object_geom)] == 6).all()
     finally:
         b.close()
