@@ -3,8 +3,11 @@
 import subprocess
 import sys
 import textwrap
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
 
 # Eight independent batched factor-and-solve pairs per call (an MJX step has three: mass matrix,
 # implicit integrator, Newton solver) at the Panda scene's 46 dofs. Without the fix this hung on
@@ -31,7 +34,7 @@ PROGRAM = textwrap.dedent("""
 
 def test_concurrent_batched_cholesky_finishes_on_cpu():
     r = subprocess.run([sys.executable, "-c", PROGRAM], capture_output=True, text=True, timeout=240,
-                       env={"JAX_PLATFORMS": "cpu", "PATH": "", "PYTHONPATH": "."})
+                       env={"JAX_PLATFORMS": "cpu", "PATH": "", "PYTHONPATH": str(ROOT)})
     assert r.returncode == 0, r.stderr[-2000:]
     assert float(r.stdout.split()[-1]) < 1e-3  # solves of a against its own first column: e1
 
