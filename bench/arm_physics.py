@@ -37,11 +37,9 @@ def _numeric(m: mujoco.MjModel, name: str, value: float) -> None:
     m.numeric_data[m.numeric_adr[m.numeric(name).id]] = value
 
 
-def _object_condim(dim: int, kinds=("box", "sphere", "capsule")):
+def _object_condim(dim: int):
     def apply(m, slots):
-        for (slot, kind), g in zip(C.OBJECT_SLOTS, slots.object_geom):
-            if kind in kinds:
-                m.geom_condim[g] = dim
+        m.geom_condim[list(slots.object_geom)] = dim
     return apply
 
 
@@ -53,9 +51,8 @@ def _solver(iterations: int, ls: int):
 
 def _spin_damping(damping: float):
     def apply(m, slots):
-        for slot, _ in C.OBJECT_SLOTS:
-            dof = m.jnt_dofadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{slot}_free")]
-            m.dof_damping[dof + 3:dof + 6] = damping
+        from envs_mjx.panda.world import set_spin_damping
+        set_spin_damping(m, damping)
     return apply
 
 

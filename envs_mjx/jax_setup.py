@@ -1,5 +1,6 @@
 """Process-level JAX set-up: XLA flags that must be set before JAX starts (CLI entry points call
-``prepare_jax``), and a CPU lowering fix that ``MjxPhysics`` applies when it is built."""
+``prepare_jax``), and a CPU lowering fix that MJX physics (``MjxPhysics``, the Go2 joystick env)
+applies when it is built."""
 
 from __future__ import annotations
 
@@ -23,12 +24,10 @@ def _old_jaxlib() -> bool:
 def prepare_jax() -> None:
     """MJX on a CPU needs --xla_cpu_use_fusion_emitters=false for deep kinematic chains (the
     Panda's 9 links: ~30 steps/s without it, 14k with it). The XLA of jaxlib >= 0.11 (the GPU
-    machines) rejects the flag as unknown, so it is set only for older jaxlibs. Also
-    ``inline_lapack``."""
+    machines) rejects the flag as unknown, so it is set only for older jaxlibs."""
     flags = os.environ.get("XLA_FLAGS", "")
     if _old_jaxlib() and "--xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
-    inline_lapack()
 
 
 _inlined = False

@@ -15,7 +15,7 @@ Why the structure looks like this:
 - Objects have condim 3 (sliding friction) and a small angular damping on their free joints in
   place of condim 6's torsional and rolling friction: with condim 3 alone a released sphere or a
   capsule on its side keeps rolling, off plates and block tops (the oracle expert's L1 success
-  56 %). The damping stops a pushed sphere about as fast as rolling friction did, keeps the
+  56 %). The damping stops a pushed sphere sooner than rolling friction did, keeps the
   oracle where condim 6 had it (92 / 98 % on L1 / L2 against 88 / 96 %, on MJX as on the C
   engine) and cuts MJX's constraint rows from 431 to 139 (``bench/arm_physics.py``).
 - Per-instance data is confined to LAYOUT_FIELDS: container poses are body_pos of static bodies,
@@ -190,9 +190,7 @@ def build_model() -> tuple[mujoco.MjModel, Slots]:
     # default sizes; per-instance fruit sizes would make it cull real contacts.
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     model = spec.compile()
-    for slot, _ in C.OBJECT_SLOTS:  # rotational dofs only: a free joint's damping would damp all six
-        dof = model.jnt_dofadr[model.joint(f"{slot}_free").id]
-        model.dof_damping[dof + 3:dof + 6] = C.OBJECT_SPIN_DAMPING
+    set_spin_damping(model, C.OBJECT_SPIN_DAMPING)
     gid = lambda n: model.geom(n).id  # noqa: E731
     bid = lambda n: model.body(n).id  # noqa: E731
     cont = tuple(tuple(g for g in range(model.ngeom) if model.geom_bodyid[g] == bid(n)) for n in C.CONTAINER_NAMES)
@@ -211,6 +209,13 @@ def build_model() -> tuple[mujoco.MjModel, Slots]:
         table=gid("table"), plane=gid("floor"), hand_body=bid("hand"), agentview_body=bid("agentview"),
         robot_geoms=robot)
     return model, slots
+
+
+def set_spin_damping(model: mujoco.MjModel, damping: float) -> None:
+    """Damping on the objects' rotational dofs only (a free joint's own damping would damp all six)."""
+    for slot, _ in C.OBJECT_SLOTS:
+        dof = model.jnt_dofadr[model.joint(f"{slot}_free").id]
+        model.dof_damping[dof + 3:dof + 6] = damping
 
 
 def contact_pairs(model: mujoco.MjModel) -> list[tuple[int, int]]:
