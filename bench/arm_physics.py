@@ -86,7 +86,8 @@ VARIANTS = {
     "contacts16": [_contacts16],
     "no-box-box": [_no_box_box],
     "no-contact": [lambda m, s: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_CONTACT)],
-    "cg": [lambda m, s: setattr(m.opt, "solver", mujoco.mjtSolver.mjSOL_CG)],
+    "ls3": [_solver(3, 3)],
+    "cg10": [_solver(10, 5), lambda m, s: setattr(m.opt, "solver", mujoco.mjtSolver.mjSOL_CG)],
     "condim6-pairs8-contacts16-iters3": [_object_condim(6), _spin_damping(0.0), _pairs8, _contacts16],
     "lean": [_pairs8, _contacts16],  # MJX's caps halved (MJX oracle L2 72 %: contacts dropped)
 }
