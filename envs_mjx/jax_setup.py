@@ -1,6 +1,6 @@
 """Process-level JAX set-up: XLA flags that must be set before JAX starts (CLI entry points call
-``prepare_jax``), and a CPU lowering fix that MJX physics (``MjxPhysics``, the Go2 joystick env)
-applies when it is built."""
+``prepare_jax``), a CPU lowering fix that MJX physics (``MjxPhysics``, the Go2 joystick env)
+applies when it is built, and the matmul precision MJX physics is traced with."""
 
 from __future__ import annotations
 
@@ -28,6 +28,21 @@ def prepare_jax() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if _old_jaxlib() and "--xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+
+
+# Matrix products in MJX physics. On an Ampere or Hopper GPU, JAX's default float32 dot rounds
+# its inputs to TF32 (10 mantissa bits); MJX's contact solver is not accurate enough with that.
+# A share of Go2 states then blow up in the first control step (6 % of 256 with random actions
+# under a TF32 emulation on the CPU, none in float32), which is what kept PPO on an H100 from
+# learning. CPUs compute float32 dots in full whatever this says.
+PHYSICS_MATMUL_PRECISION = "highest"
+
+
+def physics_precision():
+    """Context to trace MJX physics in: its dots in full float32 on every platform. Only what is
+    traced inside it is affected (policy networks keep the platform's default)."""
+    import jax
+    return jax.default_matmul_precision(PHYSICS_MATMUL_PRECISION)
 
 
 _inlined = False

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from envs_mjx.jax_setup import inline_lapack, physics_precision
+
 BACKENDS = ("mjx", "mujoco")
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 # A speed (m/s or rad/s, any degree of freedom) far above anything these robots or their objects
@@ -65,7 +67,6 @@ class MjxPhysics:
         import jax.numpy as jnp
         from mujoco import mjx
 
-        from envs_mjx.jax_setup import inline_lapack
         inline_lapack()  # batched Cholesky on a small CPU host deadlocks without it
         self.mj_model = model
         self.batch = len(next(iter(fields.values())))
@@ -87,7 +88,8 @@ class MjxPhysics:
         def one(m, q):
             d = mjx.make_data(m)
             return mjx.forward(m, d.replace(qpos=q))
-        return jax.vmap(one, in_axes=(self.model_axes, 0))(model, jnp.asarray(qpos, jnp.float32))
+        with physics_precision():
+            return jax.vmap(one, in_axes=(self.model_axes, 0))(model, jnp.asarray(qpos, jnp.float32))
 
     def step(self, model, data, ctrl, nsub: int):
         """Hold ctrl [B, nu] for nsub physics steps."""
@@ -97,7 +99,8 @@ class MjxPhysics:
         def one(m, d, u):
             d = d.replace(ctrl=u)
             return jax.lax.fori_loop(0, nsub, lambda _, x: mjx.step(m, x), d)
-        return jax.vmap(one, in_axes=(self.model_axes, 0, 0))(model, data, ctrl)
+        with physics_precision():
+            return jax.vmap(one, in_axes=(self.model_axes, 0, 0))(model, data, ctrl)
 
     def qpos(self, data):
         return data.qpos
@@ -119,7 +122,8 @@ class MjxPhysics:
             dirs = rays @ r.T
             dist, gid = jax.vmap(lambda v: mjx.ray(m, d, origin, v, cam.geomgroup, True, cam.body))(dirs)
             return gid, jnp.where(gid < 0, cam.range, jnp.minimum(dist, cam.range))
-        return jax.vmap(one, in_axes=(self.model_axes, 0))(model, data)
+        with physics_precision():
+            return jax.vmap(one, in_axes=(self.model_axes, 0))(model, data)
 
 
 class CPhysics:

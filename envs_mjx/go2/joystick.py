@@ -35,7 +35,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from envs_mjx.go2.proprio import OBS_BLOCKS, PRIVILEGED_EXTRA, base_state, policy_obs  # noqa: F401
-from envs_mjx.jax_setup import inline_lapack
+from envs_mjx.jax_setup import inline_lapack, physics_precision
 from envs_mjx.physics import sane
 
 FEET = ("FL", "FR", "RL", "RR")
@@ -225,11 +225,13 @@ class Go2Joystick(Env):
         """The pipeline state at (qpos, qvel), home controls, kinematics computed."""
         del key  # the C engine draws its randomised model with it
         data = mjx.make_data(self.sys).replace(qpos=qpos, qvel=qvel, ctrl=jnp.asarray(self.c.home_ctrl))
-        return mjx.forward(self.sys, data)
+        with physics_precision():
+            return mjx.forward(self.sys, data)
 
     def _advance(self, data, ctrl):
         """Hold ctrl for one control step (nsub physics steps)."""
-        return jax.lax.fori_loop(0, self.nsub, lambda _, d: mjx.step(self.sys, d), data.replace(ctrl=ctrl))
+        with physics_precision():
+            return jax.lax.fori_loop(0, self.nsub, lambda _, d: mjx.step(self.sys, d), data.replace(ctrl=ctrl))
 
     def _kick(self, data, dv):
         """Add dv [2] to the trunk's world-frame planar velocity."""

@@ -1,4 +1,5 @@
-"""The CPU LAPACK fix: concurrent batched Cholesky solves finish and stay exact."""
+"""JAX set-up for MJX physics: the CPU LAPACK fix (concurrent batched Cholesky solves finish and
+stay exact) and the full-float32 matmul precision the physics is traced with."""
 
 import subprocess
 import sys
@@ -53,3 +54,38 @@ def test_large_batches_are_lowered_in_slices_that_run_inline():
     a, b = jnp.eye(46)[None].repeat(128, 0), jnp.ones((128, 46, 1))
     assert solve.lower(a, b).as_text().count("lapack_strsm") == 4  # two solves, each 2 x 94 (46 x 46 x 1)
     np.testing.assert_allclose(np.asarray(jnp.linalg.cholesky(x)), 2.0 * np.eye(46)[None].repeat(6, 0))
+
+
+def _dot_precisions(lowered) -> list[str]:
+    text = lowered.as_text()
+    return [line.split("precision = [")[1].split("]")[0] if "precision = [" in line else "none"
+            for line in text.splitlines() if "stablehlo.dot_general" in line]
+
+
+def test_mjx_physics_is_traced_with_full_float32_dots():
+    """On an H100 float32 dots default to TF32, which blew up Go2 states in training; every
+    dot of the physics (step, forward, camera) and of the Go2 training env asks for HIGHEST."""
+    import jax
+    import jax.numpy as jnp
+
+    from envs_mjx.go2 import joystick as J
+    from envs_mjx.go2 import suite
+    from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+    d = suite.load()
+    nav = NavBatch(EnvConfig(body="base", backend="mjx", width=4, height=3), d["instances"][:2],
+                   {lay["name"]: lay for lay in d["layouts"]})
+    phys = nav.physics
+    data = jax.eval_shape(phys.init, phys.model, nav.qpos0)
+    ctrl = jnp.zeros((nav.batch, nav.model.nu))
+    env = J.Go2Joystick(J.JoystickConfig(sim_dt=0.004))
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    lowered = {
+        "init": jax.jit(phys.init).lower(phys.model, nav.qpos0),
+        "step": jax.jit(phys.step, static_argnums=3).lower(phys.model, data, ctrl, 2),
+        "cast": jax.jit(phys.cast).lower(phys.model, data),
+        "go2 training step": jax.jit(env.step).lower(state, jnp.zeros(env.action_size)),
+    }
+    for name, low in lowered.items():
+        prec = _dot_precisions(low)
+        assert prec, name  # the physics has matrix products
+        assert set(prec) == {"HIGHEST, HIGHEST"}, (name, sorted(set(prec)))
