@@ -33,8 +33,8 @@ def prepare_jax() -> None:
 # Matrix products in MJX physics. On an Ampere or Hopper GPU, JAX's default float32 dot rounds
 # its inputs to TF32 (10 mantissa bits); MJX's contact solver is not accurate enough with that.
 # A share of Go2 states then blow up in the first control step (6 % of 256 with random actions
-# under a TF32 emulation on the CPU, none in float32), which is what kept PPO on an H100 from
-# learning. CPUs compute float32 dots in full whatever this says.
+# under a TF32 emulation on the CPU, none in float32), the blow-ups that kept PPO on an H100
+# from learning. CPUs compute float32 dots in full whatever this says.
 PHYSICS_MATMUL_PRECISION = "highest"
 
 
