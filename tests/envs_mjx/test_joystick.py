@@ -136,3 +136,52 @@ def test_c_engine_env_tracks_the_mjx_env_and_randomises_on_the_host():
     # A state that blows up comes back as NaN and ends its episode as a fall.
     bad = sc.replace(pipeline_state=sc.pipeline_state.replace(x=sc.pipeline_state.x.at[20:38].set(1e12)))
     assert float(step_c(bad, jnp.zeros(12)).done) == 1.0
+
+
+def _tf32(x):
+    """float32 rounded to TF32 (10 mantissa bits, to nearest): what an H100's default dot reads."""
+    if x.dtype != jnp.float32:
+        return x
+    b = jax.lax.bitcast_convert_type(x, jnp.uint32)
+    return jax.lax.bitcast_convert_type((b + jnp.uint32(0x1000)) & jnp.uint32(0xFFFFE000), jnp.float32)
+
+
+@pytest.mark.slow
+def test_go2_physics_survives_gpu_matmul_rounding_because_it_asks_for_full_float32(monkeypatch):
+    """Emulates the GPU's default float32 dot on the CPU (inputs rounded to TF32 unless a dot asks
+    for more): with the physics traced at the platform's default precision, randomised Go2
+    environments under random actions blow up at once; traced in full float32, none does."""
+    from jax._src.lax import lax as lax_impl
+
+    from envs_mjx import jax_setup
+    dot = lax_impl.dot_general
+
+    def gpu_like(lhs, rhs, *args, **kw):
+        if kw.get("precision") is None and jax.config.jax_default_matmul_precision in (None, "default"):
+            lhs, rhs = _tf32(jnp.asarray(lhs)), _tf32(jnp.asarray(rhs))
+        return dot(lhs, rhs, *args, **kw)
+    monkeypatch.setattr(lax_impl, "dot_general", gpu_like)
+    B, steps = 256, 3
+    keys = jax.random.split(jax.random.PRNGKey(0), B)
+    actions = jnp.tanh(jax.random.normal(jax.random.PRNGKey(1), (steps, B, 12)))
+    blown = {}
+    for precision in ("default", "highest"):
+        monkeypatch.setattr(jax_setup, "PHYSICS_MATMUL_PRECISION", precision)
+        env = J.Go2Joystick(J.JoystickConfig(sim_dt=0.004))
+        sys_b, axes = J.randomize(env.sys, keys, tuple(int(g) for g in env.c.foot_geoms))
+
+        def with_sys(fn):  # as brax's domain-randomisation wrapper runs an env: its sys vmapped
+            def run(s, *a):
+                env.sys = s
+                return fn(*a)
+            return run
+        reset = jax.jit(jax.vmap(with_sys(env.reset), in_axes=(axes, 0)))
+        step = jax.jit(jax.vmap(with_sys(env.step), in_axes=(axes, 0, 0)))
+        s, bad = reset(sys_b, keys), np.zeros(B, bool)
+        for t in range(steps):
+            s = step(sys_b, s, actions[t])
+            qvel = np.asarray(s.pipeline_state.qvel)
+            bad |= ~(np.abs(qvel) < 100.0).all(axis=1)
+        blown[precision] = int(bad.sum())
+    assert blown["default"] >= 5, blown  # the hazard is real under TF32 rounding
+    assert blown["highest"] == 0, blown
