@@ -9,9 +9,10 @@ suite's per-instance layouts, holds the home pose and steps ``--steps`` control 
 (``nsub`` physics steps each). Reported per variant: physics steps/s (batch x steps / s, compile
 apart), the contact and constraint-row counts MJX allocates, and the rest check: how far objects
 moved (p95 / max over objects and instances, mm), and NaN instances. A variant changes only the
-model handed to ``mjx.put_model``; ``no-box-box`` and ``no-contact`` are diagnostics (they drop every
-box-box pair, or every contact: objects fall through the table), the rest are candidate settings. Results are appended to the JSON
-after each variant, so a run that is cut short keeps what it measured.
+model handed to ``mjx.put_model``; ``no-box-box`` and ``no-contact`` are diagnostics (they drop
+every box-box pair, or every contact: objects fall through the table), the rest are candidate
+settings. Results are appended to the JSON after each variant, so a run that is cut short keeps
+what it measured.
 
 ``--expert`` adds what a variant does to the tasks: the oracle expert (``executors.arena_expert``)
 on all 50 instances of each level, on the C engine (which honours condim, damping and solver
@@ -66,6 +67,14 @@ def _no_box_box(m, slots):
             m.geom_contype[g] = 0
 
 
+def _no_contact(m, slots):
+    m.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+
+
+def _cg(m, slots):
+    m.opt.solver = mujoco.mjtSolver.mjSOL_CG
+
+
 def _pairs8(m, slots):
     _numeric(m, "max_geom_pairs", 8)
 
@@ -85,9 +94,9 @@ VARIANTS = {
     "pairs8": [_pairs8],
     "contacts16": [_contacts16],
     "no-box-box": [_no_box_box],
-    "no-contact": [lambda m, s: setattr(m.opt, "disableflags", m.opt.disableflags | mujoco.mjtDisableBit.mjDSBL_CONTACT)],
+    "no-contact": [_no_contact],
     "ls3": [_solver(3, 3)],
-    "cg10": [_solver(10, 5), lambda m, s: setattr(m.opt, "solver", mujoco.mjtSolver.mjSOL_CG)],
+    "cg10": [_solver(10, 5), _cg],
     "condim6-pairs8-contacts16-iters3": [_object_condim(6), _spin_damping(0.0), _pairs8, _contacts16],
     "lean": [_pairs8, _contacts16],  # MJX's caps halved (MJX oracle L2 72 %: contacts dropped)
 }
