@@ -98,7 +98,7 @@ VARIANTS = {
     "ls3": [_solver(3, 3)],
     "cg10": [_solver(10, 5), _cg],
     "condim6-pairs8-contacts16-iters3": [_object_condim(6), _spin_damping(0.0), _pairs8, _contacts16],
-    "lean": [_pairs8, _contacts16],  # MJX's caps halved (MJX oracle L2 72 %: contacts dropped)
+    "lean": [_pairs8, _contacts16],  # MJX's caps halved (MJX oracle L2 72 %, as with pairs8 alone)
 }
 
 
@@ -186,7 +186,7 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS), metavar="NAME",
                     help=f"of: {', '.join(VARIANTS)}")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
-    ap.add_argument("--expert", action="store_true", help="also the oracle expert's success per variant (C engine)")
+    ap.add_argument("--expert", action="store_true", help="also the oracle expert's success per variant (on --expert-backend)")
     ap.add_argument("--expert-only", action="store_true", help="only the oracle expert's success, no MJX timing")
     ap.add_argument("--expert-backend", choices=("mujoco", "mjx"), default="mujoco",
                     help="physics the oracle expert runs on (mjx honours the MJX-only pair and contact caps)")

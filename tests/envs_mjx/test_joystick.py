@@ -154,6 +154,7 @@ def test_go2_physics_survives_gpu_matmul_rounding_because_it_asks_for_full_float
     from jax._src.lax import lax as lax_impl
 
     from envs_mjx import jax_setup
+    from envs_mjx.physics import sane
     dot = lax_impl.dot_general
 
     def gpu_like(lhs, rhs, *args, **kw):
@@ -180,8 +181,8 @@ def test_go2_physics_survives_gpu_matmul_rounding_because_it_asks_for_full_float
         s, bad = reset(sys_b, keys), np.zeros(B, bool)
         for t in range(steps):
             s = step(sys_b, s, actions[t])
-            qvel = np.asarray(s.pipeline_state.qvel)
-            bad |= ~(np.abs(qvel) < 100.0).all(axis=1)
+            d = s.pipeline_state
+            bad |= ~sane(np.asarray(d.qpos), np.asarray(d.qvel), np, env.config.max_qvel)
         blown[precision] = int(bad.sum())
     assert blown["default"] >= 5, blown  # the hazard is real under TF32 rounding
     assert blown["highest"] == 0, blown
