@@ -152,7 +152,8 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
     ax[2].plot(steps, [c.get("episode/lin_vel_err_per_step", float("nan")) for c in curve], label="|v - v_cmd| m/s")
     ax[2].plot(steps, [c.get("episode/ang_vel_err_per_step", float("nan")) for c in curve], label="|w - w_cmd| rad/s")
     ax[2].axhline(0.1, color="k", lw=0.8, ls="--")
-    ax[2].set(xlabel="env steps (M)", title="tracking error (training, noisy)")
+    ax[2].set(xlabel="env steps (M)", ylabel="mean error (log)", yscale="log",
+              title="tracking error (training, noisy; -- target 0.1)")
     ax[2].legend()
     fig.suptitle(title)
     fig.tight_layout()
