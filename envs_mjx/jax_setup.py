@@ -34,7 +34,8 @@ def prepare_jax() -> None:
 # its inputs to TF32 (10 mantissa bits); MJX's contact solver is not accurate enough with that.
 # A share of Go2 states then blow up in the first control step (6 % of 256 with random actions
 # under a TF32 emulation on the CPU, none in float32), the blow-ups that kept PPO on an H100
-# from learning. CPUs compute float32 dots in full whatever this says.
+# from learning; in full float32 it learned on an H200 in 295 s. CPUs compute float32 dots in
+# full whatever this says.
 PHYSICS_MATMUL_PRECISION = "highest"
 
 
