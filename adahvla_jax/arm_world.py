@@ -17,7 +17,7 @@ from envs_mjx.panda.batch import BatchConfig, PandaBatch
 from executors.arm import ArmIK
 from executors.skills import SKILLS
 from harness.api import Frame, Observation
-from harness.reasoners.grounded import FrameView
+from harness.reasoners.base import FrameView
 
 HOLDING_WIDTH = (0.01, 0.075)  # finger gap (m) of a closed hand around an object
 
@@ -59,12 +59,16 @@ class ArmWorld:
 
     def views(self, R: int, t: float, live) -> dict:
         rgb = self.env.rgb(self.gid, self.depth)
-        return {b: FrameView(R, t, self.qpos[b].copy(), self.seg[b], rgb[b], self.depth[b]) for b in live}
+        return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b], self._proprio(b), self.qpos[b].copy())
+                for b in live}
+
+    def _proprio(self, b: int) -> dict:
+        x, y, z, w = (float(a) for a in self.ee[b])
+        return {"ee": [x, y, z], "gripper": w}
 
     def observation(self, b: int, v: FrameView) -> Observation:
-        x, y, z, w = (float(a) for a in self.ee[b])
         return Observation(v.request_id, v.time, Frame(v.request_id, v.time, v.rgb, v.depth, v.segmentation),
-                           self.feedback[b], {"ee": [x, y, z], "gripper": w})
+                           self.feedback[b], v.proprioception)
 
     def pose_record(self, b: int):
         return self.ee[b]

@@ -9,14 +9,15 @@ only that instance, with the reason recorded.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import jax
 import numpy as np
 
 from adahvla_jax.evidence import EvidenceLog
 from executors.base import Context
-from harness.api import Frame, Task
+from harness.api import Task
+from harness.reasoners.base import is_privileged
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
 
@@ -62,8 +63,8 @@ class Outcome:
 class Reasoners:
     """Parent-side reasoner service: resolves frame references, calls the backend, validates."""
 
-    def __init__(self, backend, frames: dict, truth: dict, index: dict):
-        self.backend, self.frames, self.truth, self.index = backend, frames, truth, index
+    def __init__(self, backend, frames: list, truth: list, keys: list, index: dict):
+        self.backend, self.frames, self.truth, self.keys, self.index = backend, frames, truth, keys, index
 
     def __call__(self, key: str, kind: str, payload: dict) -> dict:
         b = self.index[key]
@@ -75,13 +76,10 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
-        if getattr(self.backend, "name", "") == "grounded":
-            # keyed by instance and repeat, not by revision: parent and child asked the same
-            # question get the same answer, so their rollouts can be compared step by step
-            reply = self.backend.answer(kind, payload, views, self.truth[b], self.truth[b]["rng_key"])
-        else:
-            frames = [Frame(v.request_id, v.time, v.rgb, v.depth, v.segmentation) for v in views]
-            reply = self.backend.answer(kind, payload, frames)
+        if is_privileged(self.backend):  # the oracle: ceilings only
+            reply = self.backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
+        else:  # what the harness chose to show, and nothing of the instance or the true pose
+            reply = self.backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
         return validate_reply(kind, reply)
 
 
@@ -106,8 +104,9 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
     carry = world.init(keys)
     outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
     frames: list[dict] = [{} for _ in items]
-    truth = [{**world.truth(b), "rng_key": f"{it.instance['id']}/r{it.repeat}"} for b, it in enumerate(items)]
-    serve = Reasoners(reasoner, frames, truth, {it.key: b for b, it in enumerate(items)})
+    truth = [world.truth(b) if is_privileged(reasoner) else None for b in range(B)]
+    serve = Reasoners(reasoner, frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
+                      {it.key: b for b, it in enumerate(items)})
     n = B + len(pads)
     active = np.arange(n) < B
     declared = np.zeros(B, bool)

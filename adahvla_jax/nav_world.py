@@ -20,7 +20,7 @@ from envs_mjx.go2.nav_task import episode_metrics, goal_progress
 from executors.base import ACTIONS
 from executors.locomotion import for_body
 from harness.api import Frame, Observation
-from harness.reasoners.grounded import FrameView
+from harness.reasoners.base import FrameView
 
 
 class NavWorld:
@@ -51,11 +51,13 @@ class NavWorld:
     def views(self, R: int, t: float, live) -> dict:
         """FrameView per live instance at this boundary (the reasoner's and the harness's frame)."""
         rgb = self.env.rgb(self.gid, self.depth)
-        return {b: FrameView(R, t, self.pose[b].copy(), self.seg[b], rgb[b], self.depth[b]) for b in live}
+        return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b],
+                             {"odometry": _odometry(self.start[b], self.pose[b]), "speed": 0.0},
+                             self.pose[b].copy()) for b in live}
 
     def observation(self, b: int, v: FrameView) -> Observation:
         return Observation(v.request_id, v.time, Frame(v.request_id, v.time, v.rgb, v.depth, v.segmentation),
-                           self.feedback[b], {"odometry": _odometry(self.start[b], self.pose[b]), "speed": 0.0})
+                           self.feedback[b], v.proprioception)
 
     def pose_record(self, b: int):
         return self.pose[b]

@@ -15,29 +15,17 @@ import hashlib
 import json
 import math
 import re
-from dataclasses import dataclass
 
 import numpy as np
 
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2.language import parse_instruction
+from harness.reasoners.base import FrameView
 
 _QUERY = {"go_through": "go through the {t}", "walk_to": "walk to the {t}",
           "stop_by": "stop by the {t}", "find": "walk to the {t}"}
 _COMPLETION = {"doorway": "the robot has passed through the {t} into the next room",
                "landmark": "the {t} is right in front of the robot"}
-
-
-@dataclass
-class FrameView:
-    """One stored boundary frame with the pose it was taken from (privileged, parent side)."""
-
-    request_id: int
-    time: float
-    pose: np.ndarray  # the robot's state: navigation x, y, yaw; table top: qpos
-    segmentation: np.ndarray
-    rgb: np.ndarray
-    depth: np.ndarray
 
 
 _TARGET = re.compile(rf"\b({'|'.join(C.COLOR_NAMES)})\s+({'|'.join(sorted(C.CLASSES, key=len, reverse=True))})\b")
@@ -51,6 +39,7 @@ def _target_of(text: str) -> tuple[str, str] | None:
 
 class GroundedReasoner:
     name = "grounded"
+    privileged = True  # reads true poses and the instance record: ceilings only
 
     def __init__(self, error_rate: float = 0.2, seed: int = 0, min_pixels: int = 2):
         self.error_rate = error_rate
@@ -61,7 +50,10 @@ class GroundedReasoner:
         h = hashlib.sha256(f"{self.seed}|{key}|{json.dumps(question, sort_keys=True)}".encode()).digest()
         return int.from_bytes(h[:8], "big") / 2 ** 64 < self.error_rate
 
-    def answer(self, kind: str, payload: dict, frames: list[FrameView], truth: dict, key: str) -> dict:
+    def answer(self, kind: str, payload: dict, frames: list[FrameView], key: str,
+               truth: dict | None = None) -> dict:
+        if truth is None:
+            raise ValueError(f"the {self.name} reasoner is privileged: it needs the instance record")
         if kind == "plan":
             return self._plan(payload["instruction"])
         if not frames:

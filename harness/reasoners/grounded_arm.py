@@ -14,7 +14,8 @@ import numpy as np
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from envs_mjx.panda import predicates as P
-from harness.reasoners.grounded import FrameView, GroundedReasoner
+from harness.reasoners.base import FrameView
+from harness.reasoners.grounded import GroundedReasoner
 
 _COMPLETION = {"open": "the drawer is open", "close": "the drawer is closed",
                "in": "the {s} is in the {p}", "on": "the {s} is on the {p}", "off": "the {s} is off the {p}"}

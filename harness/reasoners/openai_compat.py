@@ -20,7 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from harness.api import REASONER_KINDS, Frame, ReasonerError
+from harness.api import REASONER_KINDS, ReasonerError
+from harness.reasoners.base import FrameView
 from harness.reasoners.schema import validate_reply
 
 PROMPTS_DIR = Path(__file__).resolve().parent.parent / "prompts"
@@ -98,7 +99,8 @@ class OpenAIReasoner:
     def __repr__(self) -> str:
         return f"OpenAIReasoner(base_url={self.base_url!r}, model={self.model!r})"
 
-    def answer(self, kind: str, payload: dict, frames: list[Frame]) -> dict:
+    def answer(self, kind: str, payload: dict, frames: list[FrameView], key: str = "",
+               truth: dict | None = None) -> dict:
         """Ask ``kind`` about ``payload`` and ``frames``; return the validated reply dict.
 
         Raises ValueError for an unknown kind and ReasonerError once all attempts have failed.
@@ -122,7 +124,7 @@ class OpenAIReasoner:
                 break
         raise ReasonerError(self._redact(f"reasoner {kind!r} failed after {attempts} attempt(s): {cause}"))
 
-    def _request_body(self, kind: str, payload: dict, frames: list[Frame]) -> dict:
+    def _request_body(self, kind: str, payload: dict, frames: list[FrameView]) -> dict:
         content: list[dict] = [{"type": "text", "text": json.dumps(payload, default=_json_default)}]
         for frame in frames:
             content.append({"type": "text", "text": f"Image R_{frame.request_id} at t={frame.time:.2f} s:"})

@@ -4,7 +4,7 @@ import numpy as np
 
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import suite, world
-from harness.reasoners.grounded import FrameView
+from harness.reasoners.base import FrameView
 from harness.reasoners.grounded_arm import GroundedArmReasoner, goal_terms, holds
 
 
@@ -15,14 +15,14 @@ def _qpos(inst):
 
 def _frame(qpos, seg=None):
     seg = np.zeros((24, 32), np.int16) if seg is None else seg
-    return FrameView(0, 0.0, qpos, seg, np.zeros((24, 32, 3), np.uint8), np.ones((24, 32), np.float32))
+    return FrameView(0, 0.0, np.zeros((24, 32, 3), np.uint8), np.ones((24, 32), np.float32), seg, {}, qpos)
 
 
 def test_plan_is_the_stages_and_goal_terms_their_predicates():
     r = GroundedArmReasoner(0.0)
     for name in suite.SUITES:
         for inst in suite.load(name)["instances"]:
-            goals = r.answer("plan", {"instruction": inst["instruction"]}, [], {"instance": inst}, "k")["goals"]
+            goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth={"instance": inst})["goals"]
             assert [goal_terms(g, inst) for g in goals] == [s["goal"] for s in inst["stages"]]
 
 
@@ -30,20 +30,20 @@ def test_goal_and_task_status_follow_the_state():
     inst = suite.load("arena-lh-l1")["instances"][0]  # blue block into the box, then the cucumber
     r = GroundedArmReasoner(0.0)
     truth = {"instance": inst}
-    goals = r.answer("plan", {"instruction": inst["instruction"]}, [], truth, "k")["goals"]
+    goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth=truth)["goals"]
     q, slots = _qpos(inst)
     assert not holds(inst["goal"], inst, q)
     seg = np.zeros((24, 32), np.int16)
     seg[3, 4] = C.object_seg("blue block")
-    st = r.answer("goal_status", {"goal": goals[0]}, [_frame(q, seg)], truth, "k")
+    st = r.answer("goal_status", {"goal": goals[0]}, [_frame(q, seg)], "k", truth=truth)
     assert st["visible"] and not st["reached"]
     box = inst["containers"]["box"]
     for name, z in (("blue block", C.BLOCK_HALF), ("cucumber", 0.02)):
         k = [o["name"] for o in inst["objects"]].index(name)
         a = slots.object_qadr[k]
         q[a:a + 3] = [box[0] + (0.03 if name == "cucumber" else -0.03), box[1], C.CONTAINERS["box"][1] + z + 0.002]
-    assert r.answer("goal_status", {"goal": goals[0]}, [_frame(q)], truth, "k")["reached"]
-    assert r.answer("task_status", {"remaining": goals}, [_frame(q)], truth, "k")["complete"]
+    assert r.answer("goal_status", {"goal": goals[0]}, [_frame(q)], "k", truth=truth)["reached"]
+    assert r.answer("task_status", {"remaining": goals}, [_frame(q)], "k", truth=truth)["complete"]
 
 
 def test_misjudges_only_where_it_is_ambiguous():
@@ -51,6 +51,6 @@ def test_misjudges_only_where_it_is_ambiguous():
     truth = {"instance": inst}
     q, _ = _qpos(inst)  # nothing is near its place at the start: never misjudged
     r = GroundedArmReasoner(1.0)
-    goals = r.answer("plan", {"instruction": inst["instruction"]}, [], truth, "k")["goals"]
-    assert not any(r.answer("goal_status", {"goal": g}, [_frame(q)], truth, f"k{i}")["reached"]
+    goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth=truth)["goals"]
+    assert not any(r.answer("goal_status", {"goal": g}, [_frame(q)], f"k{i}", truth=truth)["reached"]
                    for i, g in enumerate(goals))
