@@ -22,16 +22,6 @@ from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
 
 
-@dataclass(frozen=True)
-class RolloutConfig:
-    repeats: int = 3
-    seed: int = 0
-    max_decisions: int = 128
-    max_seconds: float = 180.0
-    decision_timeout_s: float = 10.0
-    harness_memory_mb: int = 2048
-
-
 @dataclass
 class Item:
     """One rollout: a harness revision (by digest) on one instance, one repeat."""
@@ -84,121 +74,148 @@ class Reasoners:
 
 
 def make_world(suite: dict, env_config, instances: list[dict], executor):
-    """The world a suite runs in: the Panda table top for arena-lh-*, else navigation."""
-    if suite["version"].startswith("arena-lh"):
-        from adahvla_jax.arm_world import ArmWorld
-        return ArmWorld(suite, env_config, instances, executor)
-    from adahvla_jax.nav_world import NavWorld
-    return NavWorld(suite, env_config, instances, executor)
+    """The world program of the suite's world (adahvla_jax.worlds) for this batch."""
+    from adahvla_jax.worlds import get_world, load, with_camera
+    world = get_world(suite["world"])
+    return load(world.program)(suite, with_camera(env_config, world), instances, executor)
+
+
+class Batch:
+    """One batch of rollouts, stepped boundary by boundary: ``decide`` asks every live instance's
+    harness revision for its Handoff, ``advance`` runs the world's segment to the next boundary."""
+
+    def __init__(self, items: list[Item], suite: dict, env_config, executor, revisions: dict,
+                 reasoner, config, evidence: EvidenceLog | None = None):
+        self.items, self.executor, self.evidence, self.config = items, executor, evidence, config
+        B = self.B = len(items)
+        self.pads = items[-1:] * padding(env_config.backend, B)  # never active: see padding()
+        self.world = make_world(suite, env_config, [it.instance for it in items + self.pads], executor)
+        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
+            np.array([hash_seed(it.instance["id"], it.repeat) for it in items + self.pads], np.uint32))
+        self.carry = self.world.init(keys)
+        self.outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
+        self.frames: list[dict] = [{} for _ in items]
+        truth = [self.world.truth(b) if is_privileged(reasoner) else None for b in range(B)]
+        self.serve = Reasoners(reasoner, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
+                               {it.key: b for b, it in enumerate(items)})
+        n = B + len(self.pads)
+        self.active = np.arange(n) < B
+        self.declared = np.zeros(B, bool)
+        self.prev_query: list[str | None] = [None] * B
+        self.state: dict = {}
+        self._encoded: dict[str, dict] = {}
+        self.max_seconds = min(config.max_seconds, self.world.max_seconds)
+        self.max_decisions = min(config.max_decisions, self.world.max_decisions)
+        self.pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
+                                memory_mb=config.harness_memory_mb)
+        self._pending = None
+
+    def encode(self, text: str) -> dict:
+        if text not in self._encoded:
+            self._encoded[text] = self.executor.encode(text)
+        return self._encoded[text]
+
+    def fail(self, b: int, status: str, reason: str) -> None:
+        self.active[b] = False
+        self.outcomes[b].status, self.outcomes[b].reason = status, reason
+
+    def reset(self, suite_version: str) -> None:
+        res = self.pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
+                                                        suite_version, dict(it.options))) for it in self.items],
+                              self.serve)
+        for b, it in enumerate(self.items):
+            r = res[it.key]
+            if r.ok:
+                self.state[it.key] = r.state
+            else:
+                self.fail(b, "failed", f"harness reset failed: {r.error}")
+
+    def decide(self, R: int) -> bool:
+        """Every live instance's Handoff at boundary R; False when no instance is left running."""
+        t, n = R * self.world.dt, len(self.active)
+        live = np.flatnonzero(self.active)
+        views = self.world.views(R, t, live)
+        steps = []
+        for b in live:
+            self.frames[b][R] = views[b]
+            it = self.items[b]
+            steps.append((it.key, it.digest, self.state[it.key], self.world.observation(b, views[b])))
+        results = self.pool.step(steps, self.serve) if steps else {}
+        queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
+        for b, it in enumerate(self.items):
+            text = self.prev_query[b] or ""
+            if self.active[b]:
+                r = results[it.key]
+                self.outcomes[b].decisions = R + 1
+                if not r.ok:
+                    self.fail(b, "failed", f"harness step failed at R_{R}: {r.error}")
+                else:
+                    self.state[it.key] = r.state
+                    h = r.handoff
+                    if self.evidence is not None:
+                        self.evidence.decision(b, R, t, self.world.pose_record(b), views[b].rgb, h)
+                    if h["stop"]:
+                        self.declared[b] = True
+                        self.active[b] = False
+                        self.outcomes[b].status = "completed"
+                    text = h["query"]
+                    refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
+                    new_query[b] = text != self.prev_query[b]
+                    self.prev_query[b] = text
+            queries.append(self.encode(text))
+        queries += [self.encode("")] * len(self.pads)
+        query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
+        self._pending = (query, Context(refresh=refresh, new_query=new_query, n_frames=n_frames))
+        return bool(self.active.any())
+
+    def advance(self, R: int) -> None:
+        """Run the segment from boundary R to R+1 for the instances still running."""
+        t, dt = R * self.world.dt, self.world.dt
+        query, ctx = self._pending
+        was_active = self.active.copy()
+        self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
+        for b in np.flatnonzero(was_active):
+            if not finite[b]:
+                self.fail(b, "failed", f"physics: non-finite or diverged state in the segment after R_{R} "
+                                       f"(t={t:.1f}-{t + dt:.1f} s)")
+                continue
+            if self.evidence is not None:
+                self.evidence.segment(b, R, *records[b])
+            self.outcomes[b].sim_seconds = t + dt
+            if t + dt >= self.max_seconds - 1e-9:
+                self.fail(b, "timeout", f"time limit of {self.max_seconds:.0f} sim-seconds reached")
+
+    def finish(self) -> list[Outcome]:
+        for b in np.flatnonzero(self.active[:self.B]):
+            self.fail(b, "timeout", f"decision limit of {self.max_decisions} reached")
+        self.pool.close()
+        for b, o in enumerate(self.outcomes):
+            o.metrics, o.goals_reached, path = self.world.outcome(b, bool(self.declared[b]), o.status == "failed")
+            if self.evidence is not None:
+                self.evidence.outcome(b, o.to_json(), path)
+        return self.outcomes
+
+    def close(self) -> None:
+        self.pool.close()
+        self.world.close()
 
 
 def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: dict,
-              reasoner, config: RolloutConfig, evidence: EvidenceLog | None = None,
+              reasoner, config, evidence: EvidenceLog | None = None,
               progress=None) -> list[Outcome]:
     """Roll out every item to completion; returns one Outcome per item, in order."""
-    B = len(items)
-    pads = items[-1:] * padding(env_config.backend, B)  # never active: see padding()
-    world = make_world(suite, env_config, [it.instance for it in items + pads], executor)
-    keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
-        np.array([hash_seed(it.instance["id"], it.repeat) for it in items + pads], np.uint32))
-    carry = world.init(keys)
-    outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
-    frames: list[dict] = [{} for _ in items]
-    truth = [world.truth(b) if is_privileged(reasoner) else None for b in range(B)]
-    serve = Reasoners(reasoner, frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
-                      {it.key: b for b, it in enumerate(items)})
-    n = B + len(pads)
-    active = np.arange(n) < B
-    declared = np.zeros(B, bool)
-    prev_query: list[str | None] = [None] * B
-    encode_cache: dict[str, dict] = {}
-    max_seconds = min(config.max_seconds, world.max_seconds)
-    max_decisions = min(config.max_decisions, world.max_decisions)
-    dt = world.dt
-
-    def encode(text):
-        if text not in encode_cache:
-            encode_cache[text] = executor.encode(text)
-        return encode_cache[text]
-
-    def fail(b, status, reason):
-        active[b] = False
-        outcomes[b].status, outcomes[b].reason = status, reason
-
-    pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
-                       memory_mb=config.harness_memory_mb)
+    batch = Batch(items, suite, env_config, executor, revisions, reasoner, config, evidence)
     try:
-        res = pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
-                                                   suite["version"], dict(it.options))) for it in items], serve)
-        state = {}
-        for b, it in enumerate(items):
-            r = res[it.key]
-            if r.ok:
-                state[it.key] = r.state
-            else:
-                fail(b, "failed", f"harness reset failed: {r.error}")
-        for R in range(max_decisions):
-            t = R * dt
-            live = np.flatnonzero(active)
-            views = world.views(R, t, live)
-            steps = []
-            for b in live:
-                frames[b][R] = views[b]
-                it = items[b]
-                steps.append((it.key, it.digest, state[it.key], world.observation(b, views[b])))
-            results = pool.step(steps, serve) if steps else {}
-            queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
-            for b, it in enumerate(items):
-                text = prev_query[b] or ""
-                if active[b]:
-                    r = results[it.key]
-                    outcomes[b].decisions = R + 1
-                    if not r.ok:
-                        fail(b, "failed", f"harness step failed at R_{R}: {r.error}")
-                    else:
-                        state[it.key] = r.state
-                        h = r.handoff
-                        if evidence is not None:
-                            evidence.decision(b, R, t, world.pose_record(b), views[b].rgb, h)
-                        if h["stop"]:
-                            declared[b] = True
-                            active[b] = False
-                            outcomes[b].status = "completed"
-                        text = h["query"]
-                        refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
-                        new_query[b] = text != prev_query[b]
-                        prev_query[b] = text
-                queries.append(encode(text))
-            queries += [encode("")] * len(pads)
-            if not active.any():
+        batch.reset(suite["version"])
+        for R in range(batch.max_decisions):
+            if not batch.decide(R):
                 break
-            query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
-            ctx = Context(refresh=refresh, new_query=new_query, n_frames=n_frames)
-            was_active = active.copy()
-            carry, finite, records = world.run(carry, query, ctx, was_active)
-            for b in np.flatnonzero(was_active):
-                if not finite[b]:
-                    fail(b, "failed", f"physics: non-finite or diverged state in the segment after R_{R} "
-                                      f"(t={t:.1f}-{t + dt:.1f} s)")
-                    continue
-                if evidence is not None:
-                    evidence.segment(b, R, *records[b])
-                outcomes[b].sim_seconds = t + dt
-                if t + dt >= max_seconds - 1e-9:
-                    fail(b, "timeout", f"time limit of {max_seconds:.0f} sim-seconds reached")
+            batch.advance(R)
             if progress is not None:
-                progress(R, int(active.sum()))
-        for b in np.flatnonzero(active):
-            fail(b, "timeout", f"decision limit of {max_decisions} reached")
+                progress(R, int(batch.active.sum()))
+        return batch.finish()
     finally:
-        pool.close()
-        world.close()
-    for b, it in enumerate(items):
-        o = outcomes[b]
-        o.metrics, o.goals_reached, path = world.outcome(b, bool(declared[b]), o.status == "failed")
-        if evidence is not None:
-            evidence.outcome(b, o.to_json(), path)
-    return outcomes
+        batch.close()
 
 
 def padding(backend: str, B: int) -> int:

@@ -6,21 +6,6 @@ from collections import Counter, defaultdict
 
 import numpy as np
 
-# Per world: the metrics averaged after success; (column title, key, shown as percent).
-METRICS = ("success", "spl", "navigation_error", "oracle_success", "path_length")
-ARM_METRICS = ("success", "goal_condition", "stage_fraction", "declared_complete", "path_length")
-COLUMNS = {METRICS: (("SR (%)", "success_rate", True), ("SPL (%)", "spl", True), ("NE (m)", "navigation_error", False),
-                     ("OSR (%)", "oracle_success", True), ("PL (m)", "path_length", False)),
-           ARM_METRICS: (("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
-                         ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),
-                         ("EE path (m)", "path_length", False))}
-
-
-def metric_set(outcomes) -> tuple:
-    """The metric set of these outcomes' world (navigation unless a rollout reports stages)."""
-    return ARM_METRICS if any("stage_fraction" in o.metrics for o in outcomes) else METRICS
-
-
 def _mean_sd(values) -> tuple[float, float]:
     v = np.asarray(values, float)
     if len(v) == 0:
@@ -28,10 +13,10 @@ def _mean_sd(values) -> tuple[float, float]:
     return float(v.mean()), float(v.std(ddof=1)) if len(v) > 1 else 0.0
 
 
-def summarize(outcomes, repeats: int) -> dict:
+def summarize(outcomes, repeats: int, metrics: tuple) -> dict:
     """Success rate counts a failed rollout (harness error, NaN physics) as unsuccessful, and the
-    failures are reported with their reasons; the other metrics average the rollouts that ran."""
-    metrics = metric_set(outcomes)
+    failures are reported with their reasons; the other metrics (the world's ``metric_keys()``,
+    success first) average the rollouts that ran."""
     per_repeat = defaultdict(list)
     for o in outcomes:
         per_repeat[o.repeat].append(o)
@@ -63,7 +48,8 @@ def print_table(results: dict) -> None:
     print(f"\n{results.get('harness', '')} on {results.get('suite', '')} / {results.get('split', '')}: "
           f"{results['n_rollouts']} rollouts, {results['repeats']} repeats, "
           f"{results['n_failed']} failed, {results.get('wall_seconds', 0):.0f} s")
-    cols = COLUMNS[tuple(results.get("metrics", METRICS))]
+    from adahvla_jax.worlds import get_world
+    cols = get_world(results["world"]).metrics
     print("  " + "".join(f"{title:<16}" for title, _, _ in cols))
     print("  " + "".join(f"{f(key, pct):<16}" for _, key, pct in cols))
     if results["failure_reasons"]:

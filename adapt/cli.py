@@ -19,22 +19,25 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from adahvla_jax.cli import positive_int
 from adapt.graph import atomic_write
 
 
 def build_parser():
     ap = argparse.ArgumentParser(prog="python -m adahvla_jax.adapt", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", default="navila-lh")
+    ap.add_argument("--suite", default="navila-lh", help="suite name (navila-lh, arena-lh-l1, arena-lh-l2)")
+    ap.add_argument("--world", action="append", default=[], metavar="MODULE:ATTR",
+                    help="register your own world spec (an adahvla_jax.worlds.World) first; repeatable")
     ap.add_argument("--out", type=Path, default=Path("runs/adapt"), help="run folder (default runs/adapt)")
     ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder exactly")
-    ap.add_argument("--restarts", type=int, default=1, help="independent adaptation runs (paper: 3)")
+    ap.add_argument("--restarts", type=positive_int, default=1, help="independent adaptation runs (paper: 3)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--budget", type=int, default=16, help="candidates per restart, initial included")
-    ap.add_argument("--width", type=int, default=2, help="W: active leaves")
-    ap.add_argument("--depth", type=int, default=4, help="D: lineage depth")
-    ap.add_argument("--repeats", type=int, default=3, help="adaptation repeats per instance")
-    ap.add_argument("--test-repeats", type=int, default=3, help="held-out repeats for the selected harness")
+    ap.add_argument("--budget", type=positive_int, default=16, help="candidates per restart, initial included")
+    ap.add_argument("--width", type=positive_int, default=2, help="W: active leaves")
+    ap.add_argument("--depth", type=positive_int, default=4, help="D: lineage depth")
+    ap.add_argument("--repeats", type=positive_int, default=3, help="adaptation repeats per instance")
+    ap.add_argument("--test-repeats", type=positive_int, default=3, help="held-out repeats for the selected harness")
     ap.add_argument("--report-test-repeats", type=int, default=1,
                     help="held-out repeats for every other candidate (the report's SR-per-candidate plot)")
     ap.add_argument("--agents", choices=("offline", "llm"), default="offline")
@@ -60,26 +63,21 @@ def build_parser():
 
 
 def _configs(args):
-    from adahvla_jax.engine import RolloutConfig
-    from adahvla_jax.evaluate import EvalConfig, ExecutorConfig, HarnessConfig
+    from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, HarnessConfig, RolloutConfig
     from adapt.loop import AdaptConfig
-    from envs_mjx.go2.nav_env import EnvConfig
     from envs_mjx.physics import default_backend
     acfg = AdaptConfig(budget=args.budget, width=args.width, depth=args.depth, repeats=args.repeats,
                        graph=not args.no_graph, select=args.select, shared_context=args.shared_context,
                        single_agent=args.single_agent, merge_evidence_hypotheses=args.merge_evidence_hypotheses)
-    from adahvla_jax.evaluate import parse_camera
-    w, h = parse_camera("", args.suite)
-    ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
-                                    width=w, height=h),
+    ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend()),
                       executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(reasoner_error=args.reasoner_error),
                       rollout=RolloutConfig(seed=args.seed))
     return acfg, ecfg
 
 
 def run(args) -> dict:
-    from adahvla_jax import registry
-    from adahvla_jax.evaluate import evaluate_candidates, jsonable, make_reasoner
+    from adahvla_jax.config import to_json
+    from adahvla_jax.evaluate import build_run, make_reasoner
     from adapt.loop import Restart
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
@@ -88,14 +86,15 @@ def run(args) -> dict:
     acfg, ecfg = _configs(args)
     atomic_write(out / "config.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in vars(args).items()},
-                                                 "adapt": asdict(acfg), "eval": jsonable(asdict(ecfg))}, indent=1))
+                                                 "adapt": asdict(acfg), "eval": to_json(ecfg)}, indent=1))
     memory = AdaptationMemory(args.memory or out / "memory")
-    initial = registry.resolve_harness(args.harness, args.suite)
+    base = build_run(ecfg)  # resolves the world, suite, executor: bad input fails here, before any rollout
+    initial = base.harness(args.harness)
     selected = []
     for k in range(args.restarts):
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
-        reasoner = make_reasoner(rcfg.harness, seed, None, args.suite)
+        reasoner = make_reasoner(rcfg, base.world, seed=seed)
         agents = _agents(args, acfg, reasoner)
         rdir = out / f"restart_{k}"
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
@@ -109,16 +108,16 @@ def run(args) -> dict:
                                                                seed=args.seed))
         sel_dir = rdir / "test" / f"c{best['index']:02d}"
         if not (sel_dir / "results.json").exists():
-            evaluate_candidates(test_cfg, {"selected": restart.source_path(best)}, {"selected": sel_dir},
-                                show_progress=False)
+            build_run(test_cfg).score({"selected": restart.source_path(best)}, {"selected": sel_dir},
+                                      label=f"test: selected c{best['index']:02d}")
         res = json.loads((sel_dir / "results.json").read_text())
         others = [n for n in restart.graph.evaluated() if not (rdir / "test" / f"all_c{n['index']:02d}" / "results.json").exists()]
         if others and args.report_test_repeats > 0:
             cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.report_test_repeats,
                                                               seed=args.seed))
-            evaluate_candidates(cfg, {f"c{n['index']:02d}": restart.source_path(n) for n in others},
-                                {f"c{n['index']:02d}": rdir / "test" / f"all_c{n['index']:02d}" for n in others},
-                                show_progress=False)
+            build_run(cfg).score({f"c{n['index']:02d}": restart.source_path(n) for n in others},
+                                 {f"c{n['index']:02d}": rdir / "test" / f"all_c{n['index']:02d}" for n in others},
+                                 label=f"test: {len(others)} candidates for the report")
         doc = {"restart": k, "seed": seed, "candidate": best["index"], "source": str(restart.source_path(best)),
                "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
                "adapt_success_rate": best["adapt"]["success_rate"], "success_rate": res["success_rate"],
@@ -134,29 +133,27 @@ def run(args) -> dict:
     top = {"success_rate": float(np.mean(srs)), "success_rate_sd": float(np.std(srs, ddof=1)) if len(srs) > 1 else 0.0,
            "restarts": selected, "split": "test", "suite": args.suite}
     atomic_write(out / "selected.json", json.dumps(top, indent=1))
-    if not registry.is_arm_suite(args.suite):  # top-down paths: navigation only
-        _baseline_paths(out, ecfg, selected[0])
+    if base.world.compare_plot:
+        _baseline_paths(out, base, selected[0])
     write_report(out)
     return top
 
 
-def _baseline_paths(out: Path, ecfg, first: dict) -> None:
-    """Single VLA, Initial and the adapted harness on the same test instances, drawn top-down."""
-    from adahvla_jax import registry
-    from adahvla_jax.evaluate import evaluate_candidates
-    from adahvla_jax.plots import plot_trajectories
-    suite = registry.load_suite(ecfg.env.suite)
-    ids = suite["splits"]["test"][:3]
-    cfg = replace(ecfg, split="test", limit=3, rollout=replace(ecfg.rollout, repeats=1))
+def _baseline_paths(out: Path, base, first: dict) -> None:
+    """Single VLA, Initial and the adapted harness on the same test instances, in the world's plot."""
+    from adahvla_jax.evaluate import build_run
+    from adahvla_jax.worlds import load
+    cfg = replace(base.config, split="test", limit=3, rollout=replace(base.config.rollout, repeats=1))
+    run = build_run(cfg)
     r0 = out / "restart_0"
     runs = {"Single VLA": out / "baselines" / "single-vla", "Initial": out / "baselines" / "initial",
             "Adapted": out / "baselines" / "adapted"}
-    sources = {"Single VLA": registry.HARNESSES["single-vla"], "Initial": r0 / "candidates" / "c00.py",
+    sources = {"Single VLA": run.harness("single-vla"), "Initial": r0 / "candidates" / "c00.py",
                "Adapted": Path(first["source"])}
     todo = {k: v for k, v in sources.items() if not (runs[k] / "results.json").exists()}
     if todo:
-        evaluate_candidates(cfg, todo, {k: runs[k] for k in todo}, show_progress=False)
-    plot_trajectories(out, suite, ids, runs=runs)
+        run.score(todo, {k: runs[k] for k in todo}, label="baselines for the paths plot")
+    load(base.world.compare_plot)(out, run.suite, run.instance_ids(), runs)
 
 
 def _agents(args, acfg, reasoner):
@@ -186,9 +183,12 @@ def main(argv=None) -> int:
                     (None if v == "None" else v))
     from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
+    from adahvla_jax.cli import check_out, register_worlds
     try:
+        register_worlds(args.world)
+        check_out(args.out)
         top = run(args)
-    except (ValueError, FileNotFoundError) as e:
+    except (ValueError, FileNotFoundError, ImportError, AttributeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"adapted test SR {top['success_rate']:.3f} ± {top['success_rate_sd']:.3f} over "

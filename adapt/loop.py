@@ -103,7 +103,7 @@ class Restart:
         names = {f"c{n['index']:02d}": self.source_path(n) for n in pending}
         outs = {f"c{n['index']:02d}": self.adapt_dir(n) for n in pending}
         self.log(f"  scoring {', '.join(names)} on the adaptation split in one batch")
-        res = evaluate_candidates(cfg, names, outs, show_progress=False, reasoner=self.agents.reasoner)
+        res = evaluate_candidates(cfg, names, outs, reasoner=self.agents.reasoner)
         for n in pending:
             r = res[f"c{n['index']:02d}"]
             n["adapt"] = {"success_rate": r["success_rate"], "success_rate_sd": r["success_rate_sd"],

@@ -21,17 +21,14 @@ def review(path: Path, eval_cfg) -> tuple[bool, str]:
         return False, f"interface broken: missing {', '.join(sorted(missing))}()"
     if "API_VERSION" not in source:
         return False, "interface broken: no API_VERSION"
-    from adahvla_jax import registry
-    from adahvla_jax.engine import Item, run_batch
-    from adahvla_jax.evaluate import HarnessConfig, _executor_kwargs, executor_name, make_reasoner
-    from harness.sandbox import revision_digest
-    suite = registry.load_suite(eval_cfg.env.suite)
-    inst = next(i for i in suite["instances"] if i["id"] == suite["splits"]["adapt"][0])
-    digest = revision_digest(source)
-    ex = registry.make_executor(executor_name(eval_cfg), **_executor_kwargs(eval_cfg))
-    out = run_batch([Item(f"smoke/{digest[:12]}", digest, inst, 0)], suite, eval_cfg.env, ex,
-                    {digest: str(path)}, make_reasoner(HarnessConfig(reasoner_error=0.0), 0, None, eval_cfg.env.suite),
-                    replace(eval_cfg.rollout, max_decisions=3, decision_timeout_s=5.0))
-    if out[0].status == "failed":
-        return False, f"smoke rollout failed: {out[0].reason}"
+    from adahvla_jax.config import HarnessConfig
+    from adahvla_jax.evaluate import build_run, make_reasoner
+    from adahvla_jax.worlds import world_of
+    smoke = replace(eval_cfg, split="adapt", limit=1, harness=HarnessConfig(reasoner_error=0.0),
+                    rollout=replace(eval_cfg.rollout, repeats=1, max_decisions=3, decision_timeout_s=5.0))
+    world = world_of(eval_cfg.env.suite)
+    run = build_run(smoke, reasoner=make_reasoner(smoke, world, seed=0))
+    out = [o for r in run.score({"smoke": Path(path)}, show_progress=False).values() for o in r["per_instance"]]
+    if out[0]["status"] == "failed":
+        return False, f"smoke rollout failed: {out[0]['reason']}"
     return True, "eligible: compiles, interface holds, smoke rollout passed in the sandbox"

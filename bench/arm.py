@@ -3,7 +3,7 @@
     MENAGERIE_ROOT=$(realpath ../shared/menagerie) python -m bench.arm --backend mujoco --batch 16 --out bench/results
     python -m bench.arm --backend mjx --batch 4096 --out $OUT          # on a GPU
 
-- rollout: the real segment (``adahvla_jax.arm_segment``: arena-procedural-high, panda-diffik,
+- rollout: the real segment (``adahvla_jax.worlds.tabletop.segment``: arena-procedural-high, panda-diffik,
   the agent-view camera every tick, the scene with all its objects, containers and the drawer),
   queries encoded from the suite's real instructions; the first segment starts every skill.
 - ceiling: raw physics of the same batch (same per-instance model fields), constant ctrl
@@ -39,7 +39,8 @@ def measure(backend: str, batch: int, suite_name: str, reps: int) -> dict:
     import jax.numpy as jnp
 
     from adahvla_jax import registry
-    from adahvla_jax.arm_segment import make_arm_segment
+    from adahvla_jax.worlds import load_suite
+    from adahvla_jax.worlds.tabletop.segment import make_arm_segment
     from envs_mjx.panda import constants as C
     from envs_mjx.panda.batch import BatchConfig, PandaBatch
     from executors.arm import ArmIK
@@ -47,7 +48,7 @@ def measure(backend: str, batch: int, suite_name: str, reps: int) -> dict:
     from bench.common import device_info
 
     load = HostLoad()
-    suite = registry.load_suite(suite_name)
+    suite = load_suite(suite_name)
     pool = suite["instances"]
     insts = [pool[b % len(pool)] for b in range(batch)]
     t0 = now()

@@ -136,14 +136,14 @@ def measure(name: str, batch: int, steps: int, reps: int, suite_name: str) -> di
     import jax.numpy as jnp
     from mujoco import mjx
 
-    from adahvla_jax import registry
+    from adahvla_jax.worlds import load_suite
     from envs_mjx.panda import world
     from envs_mjx.panda.batch import make_camera
     from envs_mjx.physics import MjxPhysics
 
     base, _ = world.build_model()
     m, slots = variant_scene(name)
-    pool = registry.load_suite(suite_name)["instances"]
+    pool = load_suite(suite_name)["instances"]
     per = [world.instance_arrays(base, slots, pool[b % len(pool)]) for b in range(batch)]
     fields = {k: np.stack([p[0][k] for p in per]) for k in world.LAYOUT_FIELDS}
     qpos0 = np.stack([p[2] for p in per])

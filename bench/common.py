@@ -127,24 +127,23 @@ class Setup:
 
 
 def make_setup(backend: str, body: str, batch: int, suite_name: str = "navila-lh", jit_init: bool = False) -> Setup:
-    from adahvla_jax import registry
-    from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+    from adahvla_jax.config import EnvConfig, EvalConfig
+    from adahvla_jax.evaluate import build_run
+    from envs_mjx.go2.nav_env import BatchConfig, NavBatch
     from executors.base import Context
     from executors.locomotion import for_body
-    from executors.navila_procedural import NavilaConfig
 
-    suite = registry.load_suite(suite_name)
+    # The evaluator's own resolution of the config: the same executor, camera and compile key.
+    run = build_run(EvalConfig(env=EnvConfig(suite=suite_name, body=body, backend=backend)))
+    suite, executor = run.suite, run.executor
     layouts = {lay["name"]: lay for lay in suite["layouts"]}
     pool = suite["instances"]
     instances = [pool[b % len(pool)] for b in range(batch)]
-    cfg = EnvConfig(suite=suite_name, body=body, backend=backend)
-    env = NavBatch(cfg, instances, layouts)
+    c = run.config.env
+    env = NavBatch(BatchConfig(body=body, backend=backend, width=c.width, height=c.height), instances, layouts)
     if jit_init and backend == "mjx":  # NavBatch.init runs mjx.forward eagerly: minutes on a GPU
         import jax
         env.physics.init = jax.jit(env.physics.init)
-    # The evaluator's executor config (adahvla_jax.evaluate._executor_kwargs): same compile key.
-    executor = registry.make_executor("navila-procedural",
-                                      config=NavilaConfig(width=cfg.width, height=cfg.height, noise=0.04))
     loco = for_body(body, env.model)
     encoded = {}
     for inst in instances:

@@ -31,7 +31,7 @@ def ceiling_call(setup: Setup, state: np.ndarray, nstep: int) -> float:
 
 def timed_segment(seg, carry, query, ctx, active):
     """A copy of CSegment.run with a clock around each piece (seconds per piece)."""
-    from adahvla_jax.segment import first_tick_only
+    from adahvla_jax.worlds.programs import first_tick_only
     env, phys = seg.env, seg.env.physics
     T = dict.fromkeys(("executor", "command", "locomotion", "physics", "sensors", "host_other"), 0.0)
     state, es, (sg, depth, gid) = carry
@@ -147,7 +147,7 @@ def _cast_one(phys, d, b, row):
 
 
 def measure(setup: Setup, reps: int = 5, nseg: int = 2, ceiling_steps: int = 1000) -> dict:
-    from adahvla_jax.segment import CSegment
+    from adahvla_jax.worlds.navigation.segment import CSegment
     seg = CSegment(setup.env, setup.executor, setup.loco)
     t = now()
     carry = seg.init(setup.seeds())

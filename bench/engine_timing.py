@@ -62,7 +62,7 @@ class _TimedSegment:
 
 @contextlib.contextmanager
 def _instrumented(engine, clock, reasoner):
-    from adahvla_jax import nav_world
+    from adahvla_jax.worlds.navigation import program as nav_world
     from envs_mjx.go2 import constants as C
     real_make, real_pool, real_answer = nav_world.make_segment, engine.HarnessPool, reasoner.answer
 
@@ -94,22 +94,19 @@ def _instrumented(engine, clock, reasoner):
 
 
 def measure(backend: str, body: str, batch: int, max_decisions: int = 4, harness: str = "initial") -> dict:
-    from adahvla_jax import engine, registry
-    from adahvla_jax.engine import Item, RolloutConfig
-    from envs_mjx.go2.nav_env import EnvConfig
-    from executors.navila_procedural import NavilaConfig
-    from harness.reasoners.grounded import GroundedReasoner
+    from adahvla_jax import engine
+    from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
+    from adahvla_jax.engine import Item
+    from adahvla_jax.evaluate import build_run
     from harness.sandbox import revision_digest
 
-    suite = registry.load_suite("navila-lh")
+    run = build_run(EvalConfig(env=EnvConfig(body=body, backend=backend)))
+    suite, executor, reasoner, cfg = run.suite, run.executor, run.reasoner, run.config.env
     pool = suite["instances"]
-    path = registry.resolve_harness(harness)
+    path = run.harness(harness)
     digest = revision_digest(path.read_text())
     items = [Item(f"{digest[:12]}/{pool[b % len(pool)]['id']}/r{b // len(pool)}", digest, pool[b % len(pool)],
                   b // len(pool)) for b in range(batch)]
-    cfg = EnvConfig(body=body, backend=backend)
-    executor = registry.make_executor("navila-procedural", config=NavilaConfig(width=cfg.width, height=cfg.height))
-    reasoner = GroundedReasoner(error_rate=0.2, seed=0)
     clock = _Clock()
     rollout = RolloutConfig(repeats=1, max_decisions=max_decisions, decision_timeout_s=60.0)
     t = now()

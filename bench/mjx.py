@@ -47,7 +47,7 @@ def physics_program(setup: Setup):
 
 def executor_program(setup: Setup):
     env, executor, loco = setup.env, setup.executor, setup.loco
-    from adahvla_jax.segment import first_tick_only
+    from adahvla_jax.worlds.programs import first_tick_only
 
     def run(es, segs, depths, query, ctx, active, qpos, qvel):
         def tick(carry, x):
@@ -67,7 +67,7 @@ def executor_program(setup: Setup):
 
 
 def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
-    from adahvla_jax.segment import MjxSegment
+    from adahvla_jax.worlds.navigation.segment import MjxSegment
     env, steps = setup.env, setup.batch * setup.steps_per_segment
     out = {}
 

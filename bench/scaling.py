@@ -22,7 +22,7 @@ CHILD = r"""
 import json, sys, time
 import jax, numpy as np
 from bench.common import make_setup, device_info
-from adahvla_jax.segment import MjxSegment
+from adahvla_jax.worlds.navigation.segment import MjxSegment
 batch, reps = int(sys.argv[1]), int(sys.argv[2])
 setup = make_setup("mjx", sys.argv[3], batch)
 seg = MjxSegment(setup.env, setup.executor, setup.loco)

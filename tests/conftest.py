@@ -10,3 +10,8 @@ if "MENAGERIE_ROOT" not in os.environ and _SHARED.is_dir():
 from envs_mjx.jax_setup import prepare_jax  # noqa: E402
 
 prepare_jax()
+
+# The fake world (tests/fake_world.py): engine, sandbox and adapt tests without Menagerie scenes.
+from adahvla_jax.worlds import register_world  # noqa: E402
+
+register_world("tests.fake_world:WORLD")

@@ -17,10 +17,8 @@ from envs_mjx.physics import Camera, CPhysics, MjxPhysics, check_backend
 
 
 @dataclass(frozen=True)
-class EnvConfig:
-    suite: str = "navila-lh"
+class BatchConfig:
     body: str = "base"  # base | go2
-    locomotion: str = ""  # "" = the body's default (executors.locomotion.for_body)
     backend: str = "mujoco"  # mjx | mujoco
     width: int = 40
     height: int = 30
@@ -30,7 +28,7 @@ class EnvConfig:
 class NavBatch(CameraBatch):
     SEG_NONE = C.SEG_NONE
 
-    def __init__(self, config: EnvConfig, instances: list[dict], layouts: dict[str, dict]):
+    def __init__(self, config: BatchConfig, instances: list[dict], layouts: dict[str, dict]):
         check_backend(config.backend)
         self.config = config
         self.instances = instances

@@ -23,22 +23,15 @@ import numpy as np
 
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2.layouts import landmark_corners
+from envs_mjx.menagerie import menagerie_dir as _menagerie_dir
 
 BODIES = ("base", "go2")
 # Fields of the compiled model that differ between layouts; everything else must be identical.
 LAYOUT_FIELDS = ("geom_pos", "geom_quat", "geom_size", "geom_rgba", "geom_rbound", "geom_aabb")
 
 
-def menagerie_dir(robot: str = "unitree_go2") -> Path:
-    """The Menagerie model folder, through mujoco-menagerie (MENAGERIE_ROOT honoured)."""
-    try:
-        import mujoco_menagerie as mm
-        return Path(mm.get(robot).path())
-    except Exception as e:  # noqa: BLE001 - turn any resolver failure into an actionable message
-        raise FileNotFoundError(
-            f"could not find the Menagerie model {robot!r} ({e}). On a machine without internet "
-            f"access set MENAGERIE_ROOT to a folder holding {robot}/ (for this repo's tests: "
-            f"MENAGERIE_ROOT=../shared/menagerie)") from e
+def menagerie_dir() -> Path:
+    return _menagerie_dir("unitree_go2")
 
 
 @dataclass(frozen=True)

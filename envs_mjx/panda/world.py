@@ -32,7 +32,7 @@ from functools import lru_cache
 import mujoco
 import numpy as np
 
-from envs_mjx.go2.world import menagerie_dir as _menagerie_dir
+from envs_mjx.menagerie import menagerie_dir as _menagerie_dir
 from envs_mjx.panda import constants as C
 
 LAYOUT_FIELDS = ("body_pos", "geom_size", "geom_rgba", "geom_rbound", "geom_aabb")

@@ -5,19 +5,20 @@ import json
 
 import pytest
 
-from adahvla_jax import arm_segment, evaluate, registry
-from adahvla_jax.engine import RolloutConfig
-from envs_mjx.go2.nav_env import EnvConfig
+from adahvla_jax import evaluate, registry
+from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, RolloutConfig
+from adahvla_jax.worlds import get_world, programs
+from adahvla_jax.worlds.tabletop import segment as arm_segment
 
 
 def _cfg(limit=2):
-    return evaluate.EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24),
-                               rollout=RolloutConfig(repeats=1, max_decisions=30), limit=limit)
+    return EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24),
+                      rollout=RolloutConfig(repeats=1, max_decisions=30), limit=limit)
 
 
 def test_initial_and_single_vla_in_one_batch(tmp_path):
     cfg = _cfg()
-    cands = {n: registry.resolve_harness(n, "arena-lh-l1") for n in ("initial", "single-vla")}
+    cands = {n: registry.resolve_harness(n, get_world("tabletop")) for n in ("initial", "single-vla")}
     assert cands["initial"].name == "initial_arm.py"
     outs = {n: tmp_path / n for n in cands}
     res = evaluate.evaluate_candidates(cfg, cands, outs, show_progress=False)
@@ -37,13 +38,13 @@ def test_initial_and_single_vla_in_one_batch(tmp_path):
 
 def test_another_revision_does_not_recompile(tmp_path):
     cfg = _cfg(limit=1)
-    evaluate.evaluate_candidates(cfg, {"a": registry.resolve_harness("initial", "arena-lh-l1")}, {"a": None},
+    evaluate.evaluate_candidates(cfg, {"a": registry.resolve_harness("initial", get_world("tabletop"))}, {"a": None},
                                  show_progress=False)
-    before = arm_segment.TRACES["count"]
+    before = programs.TRACES["count"]
     rev = tmp_path / "variant.py"
-    rev.write_text(registry.ARM_HARNESSES["initial"].read_text().replace("max_retries: int = 3", "max_retries: int = 1"))
+    rev.write_text(get_world("tabletop").harnesses["initial"].read_text().replace("max_retries: int = 3", "max_retries: int = 1"))
     evaluate.evaluate_candidates(cfg, {"b": rev}, {"b": None}, show_progress=False)
-    assert arm_segment.TRACES["count"] == before
+    assert programs.TRACES["count"] == before
 
 
 def test_mjx_segment_compiles_once_and_matches_the_c_engine():
@@ -71,7 +72,7 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
         for r in range(2):
             ctx = Context(np.full(2, r == 0), np.full(2, r == 0), np.full(2, 4, np.int32))
             carry, bd = seg.run(carry, q, ctx, np.ones(2, bool))
-            traces.append(arm_segment.TRACES["count"])
+            traces.append(programs.TRACES["count"])
             poses.append(bd.poses)
         env.close()
         assert traces[0] == traces[1], f"{backend}: the second segment recompiled"
@@ -86,12 +87,12 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
 def test_a_rollout_does_not_depend_on_its_batch(executor):
     """Scored alone (20 rollouts) or beside another revision (40), the same instance, repeat and
     seed roll out bit for bit the same: every float of the outcome matches."""
-    cfg = evaluate.EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt",
-                              executor=evaluate.ExecutorConfig(name=executor),
+    cfg = EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt",
+                              executor=ExecutorConfig(name=executor),
                               rollout=RolloutConfig(repeats=2, max_decisions=8))
-    initial = registry.resolve_harness("initial", "arena-lh-l1")
+    initial = registry.resolve_harness("initial", get_world("tabletop"))
     alone = evaluate.evaluate_candidates(cfg, {"a": initial}, {}, show_progress=False)["a"]
-    beside = evaluate.evaluate_candidates(cfg, {"a": initial, "b": registry.resolve_harness("single-vla", "arena-lh-l1")},
+    beside = evaluate.evaluate_candidates(cfg, {"a": initial, "b": registry.resolve_harness("single-vla", get_world("tabletop"))},
                                           {}, show_progress=False)["a"]
     strip = lambda o: (o["instance_id"], o["repeat"], o["status"], o["decisions"], o["metrics"])  # noqa: E731
     assert [strip(o) for o in alone["per_instance"]] == [strip(o) for o in beside["per_instance"]]

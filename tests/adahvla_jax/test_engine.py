@@ -7,15 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from adahvla_jax import registry, segment
-from adahvla_jax.engine import Item, RolloutConfig, run_batch
-from envs_mjx.go2 import suite as nav_suite
-from envs_mjx.go2.nav_env import EnvConfig
+from adahvla_jax.worlds import get_world, load_suite
+from adahvla_jax import registry
+from adahvla_jax.worlds import programs as segment
+from adahvla_jax.config import EnvConfig, RolloutConfig
+from adahvla_jax.engine import Item, run_batch
 from executors.navila_procedural import NavilaConfig, NavilaProcedural
 from harness.reasoners.grounded import GroundedReasoner
 from harness.sandbox import revision_digest
 
-GOOD = registry.HARNESSES["initial"]
+GOOD = get_world("navigation").harnesses["initial"]
 BAD = {
     "raises": "from harness.api import API_VERSION, Handoff\n"
               "def reset(task, reasoner):\n    return 0\n"
@@ -32,7 +33,7 @@ BAD = {
 
 
 def _setup(width=16, height=12):
-    suite = nav_suite.load()
+    suite = load_suite("navila-lh")
     ex = NavilaProcedural(NavilaConfig(width=width, height=height, noise=0.0))
     return suite, ex, EnvConfig(width=width, height=height)
 
@@ -85,7 +86,7 @@ def test_non_finite_physics_fails_that_instance_only(tmp_path):
 
 def test_mixed_revisions_in_one_batch_equal_separate_batches(tmp_path):
     suite, ex, env = _setup()
-    single = registry.HARNESSES["single-vla"]
+    single = get_world("navigation").harnesses["single-vla"]
     revs = {revision_digest(GOOD.read_text()): str(GOOD), revision_digest(single.read_text()): str(single)}
     cfg = RolloutConfig(max_decisions=12)
     mixed = run_batch(_items(suite, list(revs)), suite, env, ex, revs, GroundedReasoner(0.2), cfg)

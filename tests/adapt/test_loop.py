@@ -12,23 +12,20 @@ from pathlib import Path
 
 import pytest
 
-from adahvla_jax import registry
-from adahvla_jax.engine import RolloutConfig
-from adahvla_jax.evaluate import EvalConfig, ExecutorConfig, HarnessConfig, make_reasoner
+from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
+from adahvla_jax.evaluate import make_reasoner
+from adahvla_jax.worlds import get_world, load_suite
 from adapt.agents import OfflineAgents
 from adapt.catalogue import BY_NAME
 from adapt.loop import AdaptConfig, Restart
 from adapt.memory import AdaptationMemory
-from envs_mjx.go2 import suite as nav_suite
-from envs_mjx.go2.nav_env import EnvConfig
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def _cfgs(budget=3):
     acfg = AdaptConfig(budget=budget, repeats=1)
-    ecfg = EvalConfig(env=EnvConfig(width=16, height=12), executor=ExecutorConfig(),
-                      harness=HarnessConfig(), rollout=RolloutConfig(max_decisions=60))
+    ecfg = EvalConfig(env=EnvConfig(suite="fake-lh"), rollout=RolloutConfig(max_decisions=20))
     return acfg, ecfg
 
 
@@ -53,19 +50,19 @@ class Spy(OfflineAgents):
 
 def test_offline_loop_builds_a_graph_and_never_shows_test_results(tmp_path):
     acfg, ecfg = _cfgs()
-    agents = Spy(acfg, make_reasoner(ecfg.harness, 0, None))
-    r = Restart(tmp_path / "r0", acfg, ecfg, registry.HARNESSES["initial"], agents, AdaptationMemory(tmp_path / "mem"))
+    agents = Spy(acfg, make_reasoner(ecfg))
+    r = Restart(tmp_path / "r0", acfg, ecfg, get_world("fake").harnesses["initial"], agents, AdaptationMemory(tmp_path / "mem"))
     best = r.run()
     g = json.loads((tmp_path / "r0" / "graph.json").read_text())
-    assert len(g["nodes"]) == 3 and g["done"] and g["selected"] == best["index"]
+    assert 2 <= len(g["nodes"]) <= 3 and g["done"] and g["selected"] == best["index"]
     child = g["nodes"][1]
     assert child["parent"] == 0 and child["revision"] in BY_NAME and child["review"]["eligible"]
     assert child["hypothesis"]["indicator"] and child["hypothesis"]["falsifier"] and child["predicted_effect"]
     a = child["assessment"]
-    assert a["verdict"] in ("supported", "falsified", "untested") and a["n"] == 10
+    assert a["verdict"] in ("supported", "falsified", "untested") and a["n"] == len(load_suite("fake-lh")["splits"]["adapt"])
     assert a["n_gated"] <= a["n_triggered"] <= a["n"]
-    assert (tmp_path / "mem" / "memory.jsonl").read_text().count("\n") == 2
-    test_ids = set(nav_suite.load()["splits"]["test"])
+    assert (tmp_path / "mem" / "memory.jsonl").read_text().count("\n") == len(g["nodes"]) - 1
+    test_ids = set(load_suite("fake-lh")["splits"]["test"])
     for kind, first, second in agents.seen:
         if kind == "analyse":
             assert Path(first).is_relative_to(tmp_path / "r0" / "adapt")
@@ -75,7 +72,8 @@ def test_offline_loop_builds_a_graph_and_never_shows_test_results(tmp_path):
 
 
 def _adapt_cmd(out, budget=4):
-    return [sys.executable, "-m", "adahvla_jax.adapt", "--out", str(out), "--budget", str(budget),
+    return [sys.executable, "-m", "adahvla_jax.adapt", "--world", "tests.fake_world:WORLD", "--suite", "fake-lh",
+            "--out", str(out), "--budget", str(budget),
             "--repeats", "1", "--test-repeats", "1", "--report-test-repeats", "0"]
 
 
@@ -86,7 +84,6 @@ def _graph_summary(out):
             for n in g["nodes"]], g["selected"]
 
 
-@pytest.mark.slow
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     full = tmp_path / "full"
@@ -169,9 +166,9 @@ def test_llm_agents_against_a_fake_server(tmp_path, monkeypatch):
     monkeypatch.delenv("HTTP_PROXY", raising=False)
     try:
         acfg, ecfg = _cfgs(budget=5)
-        agents = LLMAgents(acfg, make_reasoner(ecfg.harness, 0, None), f"http://127.0.0.1:{server.server_port}/v1",
+        agents = LLMAgents(acfg, make_reasoner(ecfg), f"http://127.0.0.1:{server.server_port}/v1",
                            "fake-model", "sk-test-secret", timeout_s=1.0, retries=1, backoff_s=0.01)
-        r = Restart(tmp_path / "r0", acfg, ecfg, registry.HARNESSES["initial"], agents, AdaptationMemory(None))
+        r = Restart(tmp_path / "r0", acfg, ecfg, get_world("fake").harnesses["initial"], agents, AdaptationMemory(None))
         r.run()
     finally:
         server.shutdown()

@@ -70,9 +70,9 @@ def test_mjx_physics_is_traced_with_full_float32_dots():
 
     from envs_mjx.go2 import joystick as J
     from envs_mjx.go2 import suite
-    from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+    from envs_mjx.go2.nav_env import BatchConfig, NavBatch
     d = suite.load()
-    nav = NavBatch(EnvConfig(body="base", backend="mjx", width=4, height=3), d["instances"][:2],
+    nav = NavBatch(BatchConfig(body="base", backend="mjx", width=4, height=3), d["instances"][:2],
                    {lay["name"]: lay for lay in d["layouts"]})
     phys = nav.physics
     data = jax.eval_shape(phys.init, phys.model, nav.qpos0)

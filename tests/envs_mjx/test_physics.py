@@ -8,7 +8,7 @@ import pytest
 
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2 import suite
-from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+from envs_mjx.go2.nav_env import BatchConfig, NavBatch
 
 POS_TOL = 0.01  # metres after 1 s of commanded motion (float32 MJX vs float64 C)
 DIST_TOL = 1e-3  # metres, camera depth
@@ -21,7 +21,7 @@ def _batch(backend, body="base", n=3, width=16, height=12):
     for inst in d["instances"]:  # instances of different layouts in one batch
         by_layout.setdefault(inst["layout"], inst)
     insts = list(by_layout.values())[:n]
-    return NavBatch(EnvConfig(body=body, backend=backend, width=width, height=height), insts, layouts)
+    return NavBatch(BatchConfig(body=body, backend=backend, width=width, height=height), insts, layouts)
 
 
 def test_layouts_differ_within_one_batch():

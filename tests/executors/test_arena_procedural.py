@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from adahvla_jax.arm_segment import make_arm_segment
+from adahvla_jax.worlds.tabletop.segment import make_arm_segment
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import predicates as P
 from envs_mjx.panda import suite

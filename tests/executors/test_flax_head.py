@@ -3,10 +3,10 @@
 import jax
 import numpy as np
 
+from adahvla_jax.worlds import get_world, load_suite
 from adahvla_jax import registry
-from adahvla_jax.engine import Item, RolloutConfig, run_batch
-from envs_mjx.go2 import suite as nav_suite
-from envs_mjx.go2.nav_env import EnvConfig
+from adahvla_jax.config import EnvConfig, RolloutConfig
+from adahvla_jax.engine import Item, run_batch
 from examples.tiny_head import TinyHead, init_params
 from executors import base as B
 from executors.flax_head import head_inputs, save_params
@@ -39,8 +39,8 @@ def test_registered_head_loads_its_checkpoint_and_acts_as_its_module(tmp_path):
 def test_head_runs_in_the_engine(tmp_path):
     ckpt = save_params(init_params(seed=2), tmp_path / "ckpt")
     ex = registry.make_executor("examples.tiny_head:make", checkpoint=str(ckpt))
-    suite = nav_suite.load()
-    path = registry.HARNESSES["initial"]
+    suite = load_suite("navila-lh")
+    path = get_world("navigation").harnesses["initial"]
     d = revision_digest(path.read_text())
     inst = suite["instances"][0]
     out = run_batch([Item("k", d, inst, 0)], suite, EnvConfig(), ex, {d: str(path)}, GroundedReasoner(),

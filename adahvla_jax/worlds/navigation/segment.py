@@ -20,10 +20,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from adahvla_jax.sharding import local_mesh, shard
+from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
-from executors.base import Context, Frames, command
+from executors.base import Frames, command
 
 
 @dataclass
@@ -37,15 +37,6 @@ class Boundary:
     depth: np.ndarray
     gid: np.ndarray
     finite: np.ndarray
-
-
-TRACES = {"count": 0}  # incremented only while JAX traces a segment program
-_PROGRAMS: dict = {}
-
-
-def first_tick_only(ctx: Context, t) -> Context:
-    """The context's one-off flags (refresh, new query) hold for the segment's first tick only."""
-    return Context(refresh=ctx.refresh & (t == 0), new_query=ctx.new_query & (t == 0), n_frames=ctx.n_frames)
 
 
 def _program_key(env, executor, loco):
@@ -80,18 +71,6 @@ def _mjx_program(env, executor, loco):
     return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
 
-def frame_and_init_programs(env):
-    """The jitted boundary-frame and initial-state programs every MJX segment needs."""
-    def frame(model, seg_table, data):
-        TRACES["count"] += 1
-        return env.frames_jax(model, data, seg_table)
-
-    def init(model, qpos):
-        TRACES["count"] += 1
-        return env.physics.init(model, qpos)
-    return jax.jit(frame), jax.jit(init)
-
-
 def _c_program(env, executor, loco):
     def act(es, seg, depth, query, ctx):
         TRACES["count"] += 1
@@ -101,39 +80,6 @@ def _c_program(env, executor, loco):
         TRACES["count"] += 1
         return loco.ctrl(cmd, qpos, qvel)
     return jax.jit(act), jax.jit(ctrl)
-
-
-def cached(build, keyfn, env, executor, loco):
-    key = keyfn(env, executor, loco)
-    if key not in _PROGRAMS:
-        _PROGRAMS[key] = build(env, executor, loco)
-    return _PROGRAMS[key]
-
-
-class MjxPlacement:
-    """Where an MJX segment's arrays live: on several local devices the batch is sharded over
-    them (adahvla_jax.sharding), else everything is committed to the one device. Subclasses set
-    env, executor, _init and _frame (frame_and_init_programs)."""
-
-    def init(self, seed):
-        data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))
-        es = self._shard(self.executor.init(self.env.batch, seed))
-        return data, es, self._frame(self.model, self.seg_table, data)
-
-    def place_model(self):
-        self.mesh = local_mesh(self.env.batch)
-        self.model = self._place(self.env.physics.model, self.env.physics.model_axes)
-        self.seg_table = self._place(jnp.asarray(self.env.seg_table, jnp.int16))
-
-    def _place(self, tree, axes=None):
-        if self.mesh is None:
-            return jax.device_put(tree, jax.local_devices()[0])
-        return shard(tree, self.mesh, self.env.batch, axes)
-
-    def _shard(self, tree):
-        if self.mesh is None:  # committed like the outputs, so the second call reuses the first's program
-            return jax.device_put(tree, jax.local_devices()[0])
-        return shard(tree, self.mesh, self.env.batch)
 
 
 class MjxSegment(MjxPlacement):
@@ -181,12 +127,6 @@ class CSegment:
         finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state))
         return (state, es, (seg, depth, gid)), Boundary(np.stack(actions), np.stack(poses), seg, depth,
                                                         gid, finite)
-
-
-def c_init(env, executor, seed):
-    """A C-engine segment's first carry: physics state, executor state, boundary frame."""
-    state = env.init()
-    return state, executor.init(env.batch, seed), env.frames_host(state)
 
 
 def make_segment(env, executor, loco):

@@ -1,4 +1,4 @@
-"""The Panda table-top world as the rollout engine drives it (see adahvla_jax.nav_world).
+"""The Panda table-top world's program, as the rollout engine drives it (see the navigation world's).
 
 Success is decided on the state with the goal predicates (``envs_mjx.panda.predicates``): an
 episode succeeds when the harness declared completion AND every goal predicate holds in the state
@@ -10,7 +10,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from adahvla_jax.arm_segment import make_arm_segment
+from adahvla_jax.worlds.tabletop.segment import ee_pose, make_arm_segment
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import predicates as P
 from envs_mjx.panda.batch import BatchConfig, PandaBatch
@@ -46,8 +46,7 @@ class ArmWorld:
     def init(self, keys):
         carry = self.segment.init(keys)
         self.seg, self.depth, self.gid = (np.asarray(x) for x in jax.device_get(carry[2]))
-        from adahvla_jax.arm_segment import _ee
-        self.ee = np.array(_ee(self.qpos.astype(np.float32)), np.float64)
+        self.ee = np.array(ee_pose(self.qpos.astype(np.float32)), np.float64)
         for b in range(len(self.instances)):
             self.paths[b].append(self.ee[b, :3].copy())
         self._latch(np.ones(len(self.instances), bool))

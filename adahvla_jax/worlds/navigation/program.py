@@ -1,4 +1,4 @@
-"""The navigation world as the rollout engine drives it: NavBatch, its segment, metrics.
+"""The navigation world's program, as the rollout engine drives it: NavBatch, its segment, metrics.
 
 A world owns what differs between robots: building the batch, the segment between boundaries,
 what a harness observes (frame, executor feedback, proprioception), what the grounded reasoner
@@ -13,9 +13,9 @@ import math
 import jax
 import numpy as np
 
-from adahvla_jax.segment import make_segment
+from adahvla_jax.worlds.navigation.segment import make_segment
 from envs_mjx.go2 import constants as C
-from envs_mjx.go2.nav_env import NavBatch
+from envs_mjx.go2.nav_env import BatchConfig, NavBatch
 from envs_mjx.go2.nav_task import episode_metrics, goal_progress
 from executors.base import ACTIONS
 from executors.locomotion import for_body
@@ -30,7 +30,9 @@ class NavWorld:
         self.layouts = {lay["name"]: lay for lay in suite["layouts"]}
         self.max_seconds, self.max_decisions = suite["max_sim_seconds"], suite["max_decisions"]
         self.instances = instances
-        self.env = NavBatch(env_config, instances, self.layouts)
+        self.env = NavBatch(BatchConfig(body=env_config.body, backend=env_config.backend, width=env_config.width,
+                                        height=env_config.height, nthread=env_config.nthread),
+                            instances, self.layouts)
         self.segment = make_segment(self.env, executor, for_body(env_config.body, self.env.model,
                                                                  env_config.locomotion))
         B = len(instances)

@@ -9,7 +9,7 @@ targets, and physics holds them for ``nsub`` steps.
 - ``mjx``: the whole segment is one jitted ``lax.scan`` (ticks) of ``lax.scan`` (control steps).
 - ``mujoco``: one jitted executor + IK call per control step around the C engine's threads.
 
-Programs are cached like the navigation segment's (adahvla_jax.segment): another batch of
+Programs are cached like the navigation segment's (adahvla_jax.worlds.navigation.segment): another batch of
 instances or another harness revision never recompiles.
 """
 
@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from adahvla_jax.segment import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
+from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
 from envs_mjx.physics import sane
 from executors.base import Frames
@@ -52,7 +52,8 @@ def _key(env, executor, ik):
             getattr(executor, "config", None), ik.name)
 
 
-def _ee(qpos):
+def ee_pose(qpos):
+    """[B, 4] end-effector position and finger gap from qpos."""
     from executors import arm
     pos, _ = arm.ee_pose(qpos[:, :PROPRIO])
     return jnp.concatenate([pos, arm.finger_width(qpos)[:, None]], -1)
@@ -77,7 +78,7 @@ def _mjx_program(env, executor, ik):
                 return (physics.step(model, d, u, env.nsub), es), None
             (data, es), _ = jax.lax.scan(control, (data, es), jnp.arange(C.TICK_STEPS))
             seg, depth, gid = env.frames_jax(model, data, seg_table)
-            return (data, es, seg, depth), (es.skill.skill, _ee(data.qpos), gid)
+            return (data, es, seg, depth), (es.skill.skill, ee_pose(data.qpos), gid)
 
         seg0, depth0, _ = frame
         (data, es, seg, depth), (sk, poses, gids) = jax.lax.scan(tick, (data, es, seg0, depth0), jnp.arange(TICKS))
@@ -94,7 +95,7 @@ def _c_program(env, executor, ik):
 
     def ee(qpos):
         TRACES["count"] += 1
-        return _ee(qpos)
+        return ee_pose(qpos)
     return jax.jit(control), jax.jit(ee)
 
 

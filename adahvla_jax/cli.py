@@ -1,0 +1,138 @@
+"""``python -m adahvla_jax.evaluate``: argument parsing over the library API (adahvla_jax.evaluate).
+
+    python -m adahvla_jax.evaluate --suite navila-lh --split test --harness initial --repeats 3 --out runs/initial
+    python -m adahvla_jax.evaluate --suite navila-lh --split adapt --harness path/to/my_harness.py --backend mjx
+    python -m adahvla_jax.evaluate --suite arena-lh-l1 --executor arena-procedural-low --harness single-vla
+
+Writes <out>/results.json (success rate mean over repeats and its SD, the world's metrics,
+per-repeat and per-instance outcomes, failure reasons, the resolved config), <out>/evidence/ (one
+msgpack per rollout, aligned by request id R_i) and the world's plot (navigation: trajectories.png).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {v}")
+    return v
+
+
+def parse_camera(text: str) -> tuple[int, int]:
+    """'WxH' -> (W, H); '' -> (0, 0), the world's default."""
+    if not text:
+        return 0, 0
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--camera must look like 40x30, got {text!r}") from None
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"--camera needs a positive width and height, got {text!r}")
+    return w, h
+
+
+def check_out(out: Path | None) -> None:
+    """An output folder we can write to, checked before any rollout runs."""
+    if out is None:
+        return
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is an existing file; give a folder")
+    probe = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
+    if not os.access(probe, os.W_OK):
+        raise ValueError(f"--out {out}: {probe} is not writable")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from adahvla_jax.worlds import worlds
+    suites = ", ".join(s for w in worlds() for s in w.suites)
+    ap = argparse.ArgumentParser(prog="python -m adahvla_jax.evaluate", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--suite", default="navila-lh", help=f"suite name ({suites}; default navila-lh)")
+    ap.add_argument("--world", action="append", default=[], metavar="MODULE:ATTR",
+                    help="register your own world spec (an adahvla_jax.worlds.World) first; repeatable")
+    ap.add_argument("--split", default="test", help="adapt (10 instances) or test (40)")
+    ap.add_argument("--harness", default="initial",
+                    help="initial, single-vla, or a path to a harness revision .py file")
+    ap.add_argument("--ablate", default="", help="comma list of runtime ablations: no-task-plan, "
+                    "no-buffer-reset, no-recover, no-completion, compact-context")
+    ap.add_argument("--repeats", type=positive_int, default=3, help="repeats per instance (different seeds)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--body", choices=("base", "go2"), default="base",
+                    help="navigation: base, the trunk on planar joints (fast); go2, the legged Menagerie Go2")
+    ap.add_argument("--locomotion", default="",
+                    help="go2 body: go2-ppo (default, the shipped learned policy), go2-stance (stands "
+                         "still; throughput only) or a path to a trained policy .msgpack")
+    ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None,
+                    help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
+    ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
+                    "world's: navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
+    ap.add_argument("--reasoner", default="grounded", help="grounded (offline stand-in) or openai")
+    ap.add_argument("--reasoner-error", type=float, default=0.2,
+                    help="error rate of the offline grounded reasoner")
+    ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
+    ap.add_argument("--model", default="", help="model name at --base-url")
+    ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
+    ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
+    ap.add_argument("--max-decisions", type=positive_int, default=128, help="cap on decisions per episode")
+    ap.add_argument("--camera", type=parse_camera, default=(0, 0),
+                    help="camera resolution WxH (default: the world's, 40x30 navigation, 64x48 table top)")
+    ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
+    ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
+    ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
+    ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
+    ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    ap.add_argument("--no-progress", action="store_true")
+    return ap
+
+
+def config_from_args(args, process: int = 0, processes: int = 1):
+    from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, HarnessConfig, RolloutConfig
+    from envs_mjx.physics import default_backend
+    w, h = args.camera
+    return EvalConfig(
+        env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
+                      width=w, height=h, locomotion=args.locomotion),
+        executor=ExecutorConfig(name=args.executor),
+        harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
+                              reasoner=args.reasoner, reasoner_error=args.reasoner_error,
+                              base_url=args.base_url, model=args.model),
+        rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
+                              max_decisions=args.max_decisions),
+        split=args.split, limit=args.limit, process=process, processes=processes)
+
+
+def register_worlds(specs) -> None:
+    from adahvla_jax.worlds import register_world
+    for spec in specs:
+        register_world(spec)
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from envs_mjx.jax_setup import prepare_jax
+    prepare_jax()
+    from adahvla_jax.evaluate import evaluate
+    from adahvla_jax.sharding import initialize_distributed
+    from adahvla_jax.summary import print_table
+    try:
+        register_worlds(args.world)
+        check_out(args.out)
+        process, processes = initialize_distributed(args.coordinator, args.num_processes, args.process_id)
+        results = evaluate(config_from_args(args, process, processes), args.out,
+                           api_key=os.environ.get(args.api_key_env), show_progress=not args.no_progress)
+    except (ValueError, FileNotFoundError, ImportError, AttributeError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print_table(results)
+    if args.out:
+        print(f"results: {args.out / 'results.json'}")
+    return 0

@@ -1,0 +1,85 @@
+"""The evaluation config: frozen, nested, hashable dataclasses, saved as JSON beside every result.
+
+    EvalConfig(env=EnvConfig(suite="navila-lh"), executor=ExecutorConfig(), harness=HarnessConfig(),
+               rollout=RolloutConfig(repeats=3))
+
+Fields a world does not use are ignored by it (``body`` and ``locomotion`` are the navigation
+world's); ``width``/``height`` 0 take the world's camera default.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    suite: str = "navila-lh"
+    backend: str = "mujoco"  # mjx | mujoco
+    width: int = 0  # camera resolution; 0 = the world's default
+    height: int = 0
+    nthread: int = 0  # C engine threads; 0 = one per core
+    body: str = "base"  # navigation: base | go2
+    locomotion: str = ""  # navigation, go2 body: "" = the body's default (executors.locomotion.for_body)
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    name: str = ""  # "" = the world's default executor
+    noise: float = 0.04
+
+
+@dataclass(frozen=True)
+class HarnessConfig:
+    harness: str = "initial"
+    ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
+    reasoner: str = "grounded"
+    reasoner_error: float = 0.2
+    base_url: str = ""
+    model: str = ""
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    repeats: int = 3
+    seed: int = 0
+    max_decisions: int = 128
+    max_seconds: float = 180.0
+    decision_timeout_s: float = 10.0
+    harness_memory_mb: int = 2048
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    env: EnvConfig = field(default_factory=EnvConfig)
+    executor: ExecutorConfig = field(default_factory=ExecutorConfig)
+    harness: HarnessConfig = field(default_factory=HarnessConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    split: str = "test"
+    limit: int = 0  # only the first N instances of the split (0 = all)
+    process: int = 0  # multi-host: this process takes items[process::processes]
+    processes: int = 1
+
+
+ABLATIONS = ("task_plan", "buffer_reset", "recover", "completion", "compact_context")
+
+
+def harness_options(ablate) -> dict:
+    """Task.options of the runtime ablations: each mechanism switched off, compact context on."""
+    opts = {}
+    for a in ablate:
+        a = a.replace("-", "_").removeprefix("no_")
+        if a not in ABLATIONS:
+            raise ValueError(f"unknown ablation {a!r}; known: {', '.join(ABLATIONS)}")
+        opts[a] = a == "compact_context"
+    return opts
+
+
+def to_json(cfg) -> dict:
+    def plain(x):
+        if isinstance(x, dict):
+            return {k: plain(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [plain(v) for v in x]
+        return x
+    return plain(asdict(cfg))

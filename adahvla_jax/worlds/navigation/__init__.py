@@ -1,0 +1,1 @@
+"""The navigation world: the Unitree Go2 (or its trunk) in procedural indoor layouts, navila-lh."""

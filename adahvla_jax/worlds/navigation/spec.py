@@ -1,0 +1,50 @@
+"""The navigation world's spec: what the engine, the evaluator and adapt use of it."""
+
+from __future__ import annotations
+
+from adahvla_jax.worlds import REVISIONS, World
+
+
+def grounded(cfg, seed: int, api_key):
+    from harness.reasoners.grounded import GroundedReasoner
+    return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
+
+
+def openai(cfg, seed: int, api_key):
+    from harness.reasoners.openai_compat import OpenAIReasoner
+    if not cfg.base_url or not cfg.model:
+        raise ValueError("--reasoner openai needs --base-url and --model")
+    return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key)
+
+
+def executor_kwargs(name: str, cfg) -> dict:
+    """The built-in stand-in sees the world's camera: give it its resolution."""
+    if name != "navila-procedural":
+        return {}
+    from executors.navila_procedural import NavilaConfig
+    return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
+
+
+def plot(out, suite: dict, results: dict) -> None:
+    from adahvla_jax.worlds.navigation.plots import plot_trajectories
+    ids = [o["instance_id"] for o in results["per_instance"] if o["repeat"] == 0]
+    plot_trajectories(out, suite, ids[:6])
+
+
+WORLD = World(
+    name="navigation",
+    suites={"navila-lh": "envs_mjx.go2.suite:load"},
+    program="adahvla_jax.worlds.navigation.program:NavWorld",
+    default_executor="navila-procedural",
+    executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural"},
+    harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
+    reasoners={"grounded": f"{__name__}:grounded", "openai": f"{__name__}:openai"},
+    camera=(40, 30),
+    metrics=(("SR (%)", "success_rate", True), ("SPL (%)", "spl", True), ("NE (m)", "navigation_error", False),
+             ("OSR (%)", "oracle_success", True), ("PL (m)", "path_length", False)),
+    max_decisions=lambda suite: suite["max_decisions"],
+    executor_kwargs=f"{__name__}:executor_kwargs",
+    plot=f"{__name__}:plot",
+    compare_plot="adahvla_jax.worlds.navigation.plots:plot_trajectories",
+    prompts="navigation",
+)

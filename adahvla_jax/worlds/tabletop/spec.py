@@ -1,0 +1,47 @@
+"""The table-top world's spec: what the engine, the evaluator and adapt use of it."""
+
+from __future__ import annotations
+
+from adahvla_jax.worlds import REVISIONS, World
+from adahvla_jax.worlds.navigation.spec import openai
+
+
+def grounded(cfg, seed: int, api_key):
+    from harness.reasoners.grounded_arm import GroundedArmReasoner
+    return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
+
+
+def executor_kwargs(name: str, cfg) -> dict:
+    """The procedural stand-ins (and the tiny head's skill program) see the world's camera."""
+    from dataclasses import replace
+    from executors.arena_procedural import LEVELS
+    level = "high" if name == "arena-tiny-vla" else name.removeprefix("arena-procedural-")
+    if level not in LEVELS:
+        return {}
+    return {"config": replace(LEVELS[level], width=cfg.env.width, height=cfg.env.height)}
+
+
+def max_decisions(suite: dict) -> int:
+    from envs_mjx.panda import constants as C
+    return suite["max_steps"] // C.DECISION_STEPS
+
+
+WORLD = World(
+    name="tabletop",
+    suites={"arena-lh-l1": "envs_mjx.panda.suite:load_l1", "arena-lh-l2": "envs_mjx.panda.suite:load_l2"},
+    program="adahvla_jax.worlds.tabletop.program:ArmWorld",
+    default_executor="arena-procedural-high",
+    executors={"arena-procedural-high": "executors.arena_procedural:high",
+               "arena-procedural-mid": "executors.arena_procedural:mid",
+               "arena-procedural-low": "executors.arena_procedural:low",
+               "arena-tiny-vla": "executors.vla.head:load"},
+    harnesses={"initial": REVISIONS / "initial_arm.py", "single-vla": REVISIONS / "single_vla.py"},
+    reasoners={"grounded": f"{__name__}:grounded", "openai": openai.__module__ + ":openai"},
+    camera=(64, 48),
+    metrics=(("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
+             ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),
+             ("EE path (m)", "path_length", False)),
+    max_decisions=max_decisions,
+    executor_kwargs=f"{__name__}:executor_kwargs",
+    prompts="tabletop",
+)
