@@ -67,10 +67,11 @@ ABLATIONS = ("task_plan", "buffer_reset", "recover", "completion", "compact_cont
 def harness_options(ablate) -> dict:
     """Task.options of the runtime ablations: each mechanism switched off, compact context on."""
     opts = {}
-    for a in ablate:
-        a = a.replace("-", "_").removeprefix("no_")
+    for given in ablate:
+        a = given.replace("-", "_").removeprefix("no_")
         if a not in ABLATIONS:
-            raise ValueError(f"unknown ablation {a!r}; known: {', '.join(ABLATIONS)}")
+            raise ValueError(f"unknown ablation {given!r}; known: no-task-plan, no-buffer-reset, no-recover, "
+                             f"no-completion, compact-context")
         opts[a] = a == "compact_context"
     return opts
 

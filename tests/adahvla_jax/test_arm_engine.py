@@ -5,7 +5,8 @@ import json
 
 import pytest
 
-from adahvla_jax import evaluate, registry
+import adahvla_jax.evaluate as evaluate
+from adahvla_jax import registry
 from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, RolloutConfig
 from adahvla_jax.worlds import get_world, programs
 from adahvla_jax.worlds.tabletop import segment as arm_segment

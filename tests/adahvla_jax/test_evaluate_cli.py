@@ -4,13 +4,13 @@ import cv2
 import numpy as np
 import pytest
 
-from adahvla_jax import evaluate
+from adahvla_jax import cli
 from adahvla_jax.evidence import read
 
 
 def test_evaluate_writes_results_evidence_and_plot(tmp_path, capsys):
     out = tmp_path / "run"
-    rc = evaluate.main(["--split", "adapt", "--harness", "initial", "--repeats", "2", "--limit", "2",
+    rc = cli.main(["--split", "adapt", "--harness", "initial", "--repeats", "2", "--limit", "2",
                         "--max-decisions", "6", "--camera", "16x12", "--out", str(out), "--no-progress"])
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
@@ -32,10 +32,40 @@ def test_evaluate_writes_results_evidence_and_plot(tmp_path, capsys):
     assert "SR (%)" in capsys.readouterr().out
 
 
-def test_bad_input_is_a_clear_error(tmp_path, capsys):
-    assert evaluate.main(["--split", "nope", "--no-progress"]) == 2
-    assert "unknown split 'nope'" in capsys.readouterr().err
-    assert evaluate.main(["--harness", str(tmp_path / "missing.py"), "--no-progress"]) == 2
-    assert evaluate.main(["--ablate", "no-such-thing", "--limit", "1", "--no-progress"]) == 2
-    with pytest.raises(SystemExit):
-        evaluate.main(["--camera", "big", "--no-progress"])
+@pytest.mark.parametrize("args, says", [
+    (["--split", "nope"], "unknown split 'nope'"),
+    (["--harness", "missing.py"], "harness file missing.py does not exist"),
+    (["--harness", "harness"], "is a folder"),
+    (["--harness", "harness/revisions"], "is a folder"),
+    (["--ablate", "no-such-thing"], "unknown ablation 'no-such-thing'"),
+    (["--executor", "no-such-vla"], "unknown executor (or module:attr) 'no-such-vla'"),
+    (["--suite", "no-such-suite"], "unknown suite 'no-such-suite'; known: "),
+    (["--reasoner", "no-such-reasoner"], "unknown reasoner for the navigation world 'no-such-reasoner'"),
+])
+def test_bad_input_is_one_clear_line(args, says, capsys):
+    assert cli.main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert says in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+@pytest.mark.parametrize("args", [["--repeats", "0"], ["--repeats", "-1"], ["--camera", "big"], ["--max-decisions", "0"]])
+def test_bad_numbers_are_rejected_by_the_parser(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        cli.main([*args, "--no-progress"])
+    assert e.value.code == 2 and "Traceback" not in capsys.readouterr().err
+
+
+def test_an_unusable_out_folder_is_refused_before_any_rollout(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert cli.main(["--out", str(f), "--no-progress"]) == 2
+    assert "is an existing file" in capsys.readouterr().err
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if not __import__("os").access(ro, __import__("os").W_OK):  # root writes anywhere
+            assert cli.main(["--out", str(ro / "run"), "--no-progress"]) == 2
+            assert "not writable" in capsys.readouterr().err
+    finally:
+        ro.chmod(0o700)

@@ -171,8 +171,3 @@ def _merge_processes(run: Run, outs: dict, out: dict) -> dict:
         write_json(Path(folder) / "results.json", merged)
         out[name] = merged
     return out
-
-
-if __name__ == "__main__":
-    from adahvla_jax.cli import main
-    sys.exit(main())
