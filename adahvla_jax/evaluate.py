@@ -25,6 +25,7 @@ class HarnessConfig:
     ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
     reasoner: str = "grounded"
     reasoner_error: float = 0.2
+    reasoner_skill: float = 0.8  # perceiving reasoner: 1 = perceives perfectly what its frames show
     base_url: str = ""
     model: str = ""
 
@@ -68,12 +69,19 @@ def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None, suite: str
             return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
         from harness.reasoners.grounded import GroundedReasoner
         return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
+    if cfg.reasoner == "perceiving":
+        from adahvla_jax.registry import is_arm_suite
+        if is_arm_suite(suite):
+            from harness.reasoners.perceiving_arm import PerceivingArmReasoner
+            return PerceivingArmReasoner(skill=cfg.reasoner_skill, seed=seed)
+        from harness.reasoners.perceiving import PerceivingReasoner
+        return PerceivingReasoner(skill=cfg.reasoner_skill, seed=seed)
     if cfg.reasoner == "openai":
         if not cfg.base_url or not cfg.model:
             raise ValueError("--reasoner openai needs --base-url and --model")
         from harness.reasoners.openai_compat import OpenAIReasoner
         return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key)
-    raise ValueError(f"unknown reasoner {cfg.reasoner!r}; known: grounded, openai")
+    raise ValueError(f"unknown reasoner {cfg.reasoner!r}; known: grounded, perceiving, openai")
 
 
 def evaluate(cfg: EvalConfig, out: Path | None, api_key: str | None = None, show_progress: bool = True) -> dict:
@@ -240,9 +248,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: "
                     "navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
-    ap.add_argument("--reasoner", choices=("grounded", "openai"), default="grounded")
+    ap.add_argument("--reasoner", choices=("grounded", "perceiving", "openai"), default="grounded")
     ap.add_argument("--reasoner-error", type=float, default=0.2,
                     help="error rate of the offline grounded reasoner")
+    ap.add_argument("--reasoner-skill", type=float, default=0.8,
+                    help="perceptual skill (0..1) of the offline perceiving reasoner (1: no misjudged views)")
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
@@ -276,6 +286,7 @@ def main(argv=None) -> int:
         executor=ExecutorConfig(name=args.executor),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
+                              reasoner_skill=args.reasoner_skill,
                               base_url=args.base_url, model=args.model),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions),

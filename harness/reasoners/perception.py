@@ -1,0 +1,106 @@
+"""What a perceiving reasoner makes of one frame: blobs of semantic codes, how hard each is to
+judge, and deterministic "coins" keyed by what is seen.
+
+Shared by the navigation and table-top perceiving reasoners (harness.reasoners.perceiving,
+perceiving_arm). Everything here reads only a frame's arrays (segmentation, depth), never a pose.
+
+Difficulty of judging a blob is in [0, 1], combined from four cues, each in [0, 1]:
+  size      few pixels (below ``full_pixels``)
+  range     far (nearest depth over ``far_m``)
+  occlusion share of the blob's outline that is the frame border or a nearer thing of another code,
+            weighted down for a large blob
+  viewpoint seen edge-on: apparent width well below the width the class shows face-on (optional),
+            weighted down for a large blob
+A decision is wrong with probability ``(1 - skill) * gain * difficulty``: skill 1 perceives
+perfectly (what the frames show, no more), skill 0 guesses at every hard view.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Blob:
+    """One semantic code's pixels in one frame."""
+
+    code: int
+    pixels: int
+    row: float  # centroid (pixels)
+    col: float
+    cols: tuple  # (first, last) column
+    near: float  # nearest depth (m)
+    depth: float  # median depth (m)
+    occlusion: float  # [0, 1] share of the outline cut by the border or a nearer other code
+    width: int  # image width the blob lives in
+
+    def summary(self) -> tuple:
+        """A coarse, quantised view of the blob: what makes two views 'the same view'."""
+        return (self.code, int(math.log2(self.pixels + 1) * 2), int(self.col * 4 / self.width),
+                int(self.near / 0.25), int(self.occlusion * 4))
+
+
+def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> dict[int, Blob]:
+    """Blobs of every code >= min_code. A neighbour pixel occludes when its code is >= occluders
+    (a thing, not floor or table), differs, and is nearer by more than 5 cm."""
+    seg = np.asarray(seg)
+    depth = np.asarray(depth, np.float32)
+    H, W = seg.shape
+    out = {}
+    for code in np.unique(seg):
+        code = int(code)
+        if code < min_code:
+            continue
+        mask = seg == code
+        rows, cols = np.nonzero(mask)
+        d = depth[mask]
+        cut, outline = 0, 0
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            r2, c2 = rows + dr, cols + dc
+            off = (r2 < 0) | (r2 >= H) | (c2 < 0) | (c2 >= W)
+            r2c, c2c = np.clip(r2, 0, H - 1), np.clip(c2, 0, W - 1)
+            other = seg[r2c, c2c]
+            edge = off | (other != code)
+            nearer = (~off) & (other != code) & (other >= occluders) & (depth[r2c, c2c] < depth[rows, cols] - 0.05)
+            outline += int(edge.sum())
+            cut += int((off | nearer).sum())
+        out[code] = Blob(code, int(mask.sum()), float(rows.mean()), float(cols.mean()),
+                         (int(cols.min()), int(cols.max())), float(d.min()), float(np.median(d)),
+                         cut / max(outline, 1), W)
+    return out
+
+
+def difficulty(blob: Blob, full_pixels: float, far_m: float, viewpoint: float = 0.0) -> float:
+    size = max(0.0, 1.0 - blob.pixels / full_pixels)
+    rng = min(1.0, max(0.0, blob.near / far_m))
+    occ = min(1.0, blob.occlusion) * (0.3 + 0.7 * size)  # a big thing half out of view is still plain
+    view = min(1.0, max(0.0, viewpoint)) * (0.3 + 0.7 * size)
+    parts = (size, rng ** 2, occ, view)
+    return 1.0 - float(np.prod([1.0 - p for p in parts]))
+
+
+def colour_similarity(a, b, scale: float = 0.35) -> float:
+    """1 for the same colour, falling to 0 at an RGB distance of ``scale``."""
+    return max(0.0, 1.0 - float(np.linalg.norm(np.asarray(a) - np.asarray(b))) / scale)
+
+
+def uniform(*parts) -> float:
+    """A deterministic number in [0, 1) from what is asked and what is seen (no per-call coin)."""
+    h = hashlib.sha256(repr(parts).encode()).digest()
+    return int.from_bytes(h[:8], "big") / 2 ** 64
+
+
+def normal(*parts) -> float:
+    """A deterministic standard normal from the same kind of key (Box-Muller)."""
+    u1, u2 = uniform("n1", *parts), uniform("n2", *parts)
+    return math.sqrt(-2.0 * math.log(max(u1, 1e-12))) * math.cos(2 * math.pi * u2)
+
+
+def check_skill(skill: float) -> float:
+    if not 0.0 <= float(skill) <= 1.0:
+        raise ValueError(f"reasoner skill must be in [0, 1], got {skill!r} (--reasoner-skill)")
+    return float(skill)

@@ -1,0 +1,137 @@
+import math
+
+import numpy as np
+import pytest
+
+from envs_mjx.go2 import constants as C
+from harness.reasoners.base import FrameView
+from harness.reasoners.perceiving import PerceivingReasoner
+from harness.reasoners.schema import validate_reply
+
+H, W = 30, 40
+SOFA, CHAIR, DOOR = (C.semantic_code("sofa", "red"), C.semantic_code("chair", "red"),
+                     C.semantic_code("doorway", "blue"))
+
+
+def _goal(target):
+    return {"instruction": f"walk to the {target}", "completion": "x", "target": target}
+
+
+def _frame(R, blobs=(), odo=(0.0, 0.0, 0.0)):
+    """blobs: (code, rows, cols, depth). Floor below the horizon, nothing above."""
+    seg = np.full((H, W), C.SEG_NONE, np.int16)
+    seg[H // 2:] = C.SEG_FLOOR
+    depth = np.full((H, W), C.CAMERA_RANGE, np.float32)
+    depth[H // 2:] = 3.0
+    for code, (r0, r1), (c0, c1), d in blobs:
+        seg[r0:r1, c0:c1] = code
+        depth[r0:r1, c0:c1] = d
+    return FrameView(R, 1.5 * R, np.zeros((H, W, 3), np.uint8), depth, seg,
+                     {"odometry": list(odo), "speed": 0.0})
+
+
+def _ask(r, kind, payload, frames):
+    reply = r.answer(kind, payload, frames, "inst/r0")  # never given truth
+    assert all(f.pose is None for f in frames)
+    return validate_reply(kind, reply)
+
+
+def test_it_is_not_privileged_and_plans_from_text():
+    r = PerceivingReasoner()
+    assert r.privileged is False
+    plan = _ask(r, "plan", {"instruction": "Walk through the blue doorway, then stop by the red sofa."}, [])
+    assert [g["target"] for g in plan["goals"]] == ["blue doorway", "red sofa"]
+
+
+def test_near_landmark_is_reached_far_one_is_not():
+    def rate(skill, frame):
+        return np.mean([_ask(PerceivingReasoner(skill=skill, seed=s), "goal_status", {"goal": _goal("red sofa")},
+                             [frame])["reached"] for s in range(50)])
+    near = _frame(0, [(SOFA, (4, 26), (2, 38), 0.8)])
+    reply = _ask(PerceivingReasoner(skill=1.0), "goal_status", {"goal": _goal("red sofa")}, [near])
+    assert reply["reached"] and reply["visible"] and reply["direction"] == "ahead"
+    assert rate(1.0, near) == 1.0 and rate(0.8, near) >= 0.9
+    far = _frame(0, [(SOFA, (13, 15), (19, 21), 6.0)])
+    assert rate(1.0, far) == 0.0 and rate(0.8, far) == 0.0
+    approaching = _frame(0, [(SOFA, (8, 22), (6, 34), 1.6)])  # in view, not yet in front
+    assert rate(1.0, approaching) == 0.0 and rate(0.5, approaching) < 0.2
+
+
+def test_out_of_view_means_not_visible_and_direction_unknown():
+    r = PerceivingReasoner(skill=1.0)
+    out = _ask(r, "goal_status", {"goal": _goal("red sofa")}, [_frame(0, [(DOOR, (10, 20), (2, 8), 3.0)])])
+    assert not out["visible"] and not out["reached"] and out["direction"] == "unknown"
+
+
+def test_direction_follows_odometry_since_the_frame_that_showed_it():
+    r = PerceivingReasoner(skill=1.0)
+    seen = _frame(0, [(SOFA, (10, 20), (2, 10), 3.0)])  # to the left
+    assert _ask(r, "goal_status", {"goal": _goal("red sofa")}, [seen])["direction"] == "left"
+    turned = _frame(1, odo=(0.0, 0.0, math.pi / 2))  # turned left past it, sofa out of view
+    reply = _ask(r, "goal_status", {"goal": _goal("red sofa")}, [seen, turned])
+    assert not reply["visible"] and reply["direction"] == "right"
+
+
+def test_occluded_and_small_targets_are_missed_more_at_low_skill():
+    def miss_rate(skill, occluded):
+        misses = 0
+        for seed in range(200):
+            r = PerceivingReasoner(skill=skill, seed=seed)
+            blobs = [(SOFA, (12, 16), (18, 24), 4.0)]
+            if occluded:  # a nearer wall covers most of it
+                blobs = [(SOFA, (12, 16), (18, 24), 4.0), (C.SEG_WALL, (10, 18), (20, 30), 2.0)]
+            misses += not _ask(r, "goal_status", {"goal": _goal("red sofa")}, [_frame(0, blobs)])["visible"]
+        return misses / 200
+    assert miss_rate(1.0, True) == 0.0
+    assert miss_rate(0.3, True) > miss_rate(0.3, False) + 0.1
+    assert miss_rate(0.3, False) > miss_rate(0.95, False)
+
+
+def test_a_same_coloured_distractor_fools_it_at_low_skill_rarely_at_high():
+    def fooled(skill):
+        n = 0
+        for seed in range(200):
+            r = PerceivingReasoner(skill=skill, seed=seed)
+            reply = _ask(r, "goal_status", {"goal": _goal("red sofa")}, [_frame(0, [(CHAIR, (8, 24), (10, 30), 0.7)])])
+            n += reply["visible"]
+        return n / 200
+    low, high = fooled(0.2), fooled(0.97)
+    assert low > 0.3 and high < 0.1 and fooled(1.0) == 0.0
+
+
+def test_the_same_view_gets_the_same_answer():
+    frames = [_frame(0, [(CHAIR, (8, 24), (10, 30), 1.1), (SOFA, (13, 15), (30, 33), 5.0)])]
+    for seed in range(20):
+        r = PerceivingReasoner(skill=0.3, seed=seed)
+        a = _ask(r, "goal_status", {"goal": _goal("red sofa")}, frames)
+        copy = [_frame(0, [(CHAIR, (8, 24), (10, 30), 1.1), (SOFA, (13, 15), (30, 33), 5.0)])]
+        assert _ask(PerceivingReasoner(skill=0.3, seed=seed), "goal_status", {"goal": _goal("red sofa")}, copy) == a
+
+
+def test_doorway_is_passed_only_with_motion_past_it():
+    r = PerceivingReasoner(skill=1.0)
+    door = _frame(0, [(DOOR, (14, 30), (12, 28), 1.5)])
+    goal = {"goal": _goal("blue doorway")}
+    assert not _ask(r, "goal_status", goal, [door])["reached"]  # one view of it ahead: not through
+    through = _frame(1, odo=(3.0, 0.1, 0.0))
+    assert _ask(r, "goal_status", goal, [door, through])["reached"]
+    short = _frame(1, odo=(1.0, 0.0, 0.0))
+    assert not _ask(r, "goal_status", goal, [door, short])["reached"]
+    aside = _frame(1, odo=(3.0, 2.5, 0.0))
+    assert not _ask(r, "goal_status", goal, [door, aside])["reached"]
+    assert not _ask(r, "goal_status", goal, [through])["reached"]  # no frame showed the doorway
+
+
+def test_task_status_needs_a_frame_for_every_remaining_goal():
+    r = PerceivingReasoner(skill=1.0)
+    door = _frame(0, [(DOOR, (14, 30), (12, 28), 1.5)])
+    final = _frame(5, [(SOFA, (4, 26), (2, 38), 0.8)], odo=(4.0, 0.0, 0.0))
+    plan = [_goal("blue doorway"), _goal("red sofa")]
+    assert _ask(r, "task_status", {"remaining": plan}, [door, final])["complete"]
+    assert not _ask(r, "task_status", {"remaining": plan}, [final])["complete"]
+    assert _ask(r, "task_status", {"remaining": plan[-1:]}, [final])["complete"]
+
+
+def test_bad_skill_is_refused():
+    with pytest.raises(ValueError, match="reasoner-skill"):
+        PerceivingReasoner(skill=1.5)
