@@ -48,7 +48,7 @@ CONFUSE_GAIN = 1.5
 OTHER_SHAPE_SIMILARITY = 0.6  # a look-alike colour on a different shape
 POS_NOISE = (0.004, 0.01)  # position SD (m) = (1 - skill) * (a + b * depth) * (1 + 2 * difficulty)
 SLIDE_NOISE = 0.03  # drawer-slide SD (m) = (1 - skill) * this * (1 + 2 * difficulty)
-REST_SLACK_M = 0.02  # resting in a container: no higher than its rim + this
+REST_SLACK_M = 0.03  # resting in a container: its seen (upper) surface no higher than the rim + this
 STACK_XY_M = 0.04  # on another object: within this of it, and STACK_DZ_M above it
 STACK_DZ_M = 0.01
 OPEN_LOOKS_M = C.OPEN_THRESHOLD  # what "open" and "closed" mean for this drawer

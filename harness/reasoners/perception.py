@@ -33,6 +33,7 @@ class Blob:
     row: float  # centroid (pixels)
     col: float
     cols: tuple  # (first, last) column
+    rows: tuple  # (first, last) row
     near: float  # nearest depth (m)
     depth: float  # median depth (m)
     occlusion: float  # [0, 1] share of the outline cut by the border or a nearer other code
@@ -69,7 +70,7 @@ def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> 
             outline += int(edge.sum())
             cut += int((off | nearer).sum())
         out[code] = Blob(code, int(mask.sum()), float(rows.mean()), float(cols.mean()),
-                         (int(cols.min()), int(cols.max())), float(d.min()), float(np.median(d)),
+                         (int(cols.min()), int(cols.max())), (int(rows.min()), int(rows.max())), float(d.min()), float(np.median(d)),
                          cut / max(outline, 1), W)
     return out
 
