@@ -16,9 +16,9 @@ How it judges (every threshold below is a named constant):
 - reached, landmark: the blob in the latest frame is "right in front": its nearest depth, read with
   noise that grows with range, within the class's usual stopping distance + REACH_SLACK_M.
 - reached, doorway: passed through. Either an earlier supplied frame saw it near and centred and
-  the odometry since then has carried the robot past the doorway's plane, or the latest frame shows
-  the robot straddling it (its mat across the bottom of the view, very near). A view of the doorway
-  ahead, however near, is not a passage.
+  the odometry since then has carried the robot past the doorway's plane. One view cannot show a
+  passage: ahead, however near, the doorway is not passed yet, and once passed it is out of view
+  (so a harness that sends only the latest frame never gets a doorway confirmed).
 - direction: from the target's bearing in the latest frame that shows it, carried to the latest
   pose by the odometry since; "unknown" if no supplied frame shows it.
 - task_status: the final remaining goal reached in the latest frame and every earlier remaining
@@ -54,7 +54,6 @@ OTHER_CLASS_SIMILARITY = 0.7  # a same-coloured landmark of another class
 RANGE_NOISE = (0.05, 0.6)  # relative depth-reading SD = (1 - skill) * (a + b * near / FAR_M)
 REACH_SLACK_M = 0.15  # "right in front": nearest depth within the class's stop distance + this
 DOOR_NEAR_M = 2.5  # a doorway seen this near and CENTRED_DEG centred is a passage's start
-DOOR_IN_M = 0.7  # in the doorway: its mat this near, centred, across half the view, at the bottom
 DOOR_PAST_M = 0.3  # carried this far beyond the doorway's plane: through it
 DOOR_LATERAL_M = 1.0  # ... and no further than this to its side
 CENTRED_DEG = 35.0
@@ -206,8 +205,6 @@ class PerceivingReasoner:
                 return False
             stop = C.LANDMARK_CLASSES.get(C.decode_code(seen.code)[0], (None, 0.8))[1]
             return self.range_m(seen, frame) <= stop + REACH_SLACK_M
-        if seen is not None and self._in_doorway(seen, frame):
-            return True
         now = _odometry(frame)
         if now is None:
             return False
@@ -227,13 +224,6 @@ class PerceivingReasoner:
             if rel @ u >= DOOR_PAST_M and abs(rel[0] * u[1] - rel[1] * u[0]) <= DOOR_LATERAL_M:
                 return True
         return False
-
-    def _in_doorway(self, seen: Blob, frame: FrameView) -> bool:
-        """The robot straddles the doorway: its jambs are out of view beside it and its mat fills
-        the bottom of the frame (a view of the doorway ahead, however near, is not this)."""
-        H = frame.segmentation.shape[0]
-        return (seen.rows[1] == H - 1 and seen.cols[1] - seen.cols[0] + 1 >= seen.width / 2
-                and abs(math.degrees(_bearing(seen))) < CENTRED_DEG and self.range_m(seen, frame) <= DOOR_IN_M)
 
     def direction(self, code: int, frames: list[FrameView]) -> str:
         latest = frames[-1]

@@ -122,8 +122,8 @@ def test_doorway_is_passed_only_with_motion_past_it():
     assert not _ask(r, "goal_status", goal, [through])["reached"]  # no frame showed the doorway
     post = _frame(1, [(DOOR, (5, 25), (30, 34), 0.4)])  # one jamb right beside: at it, not through it
     assert not _ask(r, "goal_status", goal, [post])["reached"]
-    straddling = _frame(1, [(DOOR, (24, 30), (4, 36), 0.5)])  # the mat across the bottom of the view
-    assert _ask(r, "goal_status", goal, [straddling])["reached"]
+    at_mat = _frame(1, [(DOOR, (24, 30), (4, 36), 0.4)])  # its mat right ahead: not through yet
+    assert not _ask(r, "goal_status", goal, [at_mat])["reached"]
 
 
 def test_task_status_needs_a_frame_for_every_remaining_goal():
