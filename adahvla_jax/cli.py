@@ -75,9 +75,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
                     "world's: navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
-    ap.add_argument("--reasoner", default="grounded", help="grounded (offline stand-in) or openai")
+    ap.add_argument("--reasoner", default="grounded",
+                    help="grounded (offline, privileged: reads true poses), perceiving (offline, judges only "
+                         "the frames the harness sends) or openai (a real VLM)")
     ap.add_argument("--reasoner-error", type=float, default=0.2,
                     help="error rate of the offline grounded reasoner")
+    ap.add_argument("--reasoner-skill", type=float, default=0.8,
+                    help="perceptual skill (0..1) of the offline perceiving reasoner (1: no misjudged views)")
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
@@ -104,7 +108,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
         executor=ExecutorConfig(name=args.executor),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
-                              base_url=args.base_url, model=args.model),
+                              reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions),
         split=args.split, limit=args.limit, process=process, processes=processes)

@@ -34,7 +34,8 @@ class HarnessConfig:
     harness: str = "initial"
     ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
     reasoner: str = "grounded"
-    reasoner_error: float = 0.2
+    reasoner_error: float = 0.2  # grounded (privileged) reasoner: error rate near a goal
+    reasoner_skill: float = 0.8  # perceiving reasoner: 1 = perceives perfectly what its frames show
     base_url: str = ""
     model: str = ""
 

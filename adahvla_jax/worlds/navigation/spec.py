@@ -10,6 +10,11 @@ def grounded(cfg, seed: int, api_key):
     return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
 
 
+def perceiving(cfg, seed: int, api_key):
+    from harness.reasoners.perceiving import PerceivingReasoner
+    return PerceivingReasoner(skill=cfg.reasoner_skill, seed=seed)
+
+
 def openai(cfg, seed: int, api_key):
     from harness.reasoners.openai_compat import OpenAIReasoner
     if not cfg.base_url or not cfg.model:
@@ -38,7 +43,8 @@ WORLD = World(
     default_executor="navila-procedural",
     executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": f"{__name__}:grounded", "openai": f"{__name__}:openai"},
+    reasoners={"grounded": f"{__name__}:grounded", "perceiving": f"{__name__}:perceiving",
+               "openai": f"{__name__}:openai"},
     camera=(40, 30),
     metrics=(("SR (%)", "success_rate", True), ("SPL (%)", "spl", True), ("NE (m)", "navigation_error", False),
              ("OSR (%)", "oracle_success", True), ("PL (m)", "path_length", False)),

@@ -11,6 +11,11 @@ def grounded(cfg, seed: int, api_key):
     return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
 
 
+def perceiving(cfg, seed: int, api_key):
+    from harness.reasoners.perceiving_arm import PerceivingArmReasoner
+    return PerceivingArmReasoner(skill=cfg.reasoner_skill, seed=seed)
+
+
 def executor_kwargs(name: str, cfg) -> dict:
     """The procedural stand-ins (and the tiny head's skill program) see the world's camera."""
     from dataclasses import replace
@@ -36,7 +41,8 @@ WORLD = World(
                "arena-procedural-low": "executors.arena_procedural:low",
                "arena-tiny-vla": "executors.vla.head:load"},
     harnesses={"initial": REVISIONS / "initial_arm.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": f"{__name__}:grounded", "openai": openai.__module__ + ":openai"},
+    reasoners={"grounded": f"{__name__}:grounded", "perceiving": f"{__name__}:perceiving",
+               "openai": openai.__module__ + ":openai"},
     camera=(64, 48),
     metrics=(("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
              ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),
