@@ -123,7 +123,7 @@ def test_good_reply_is_normalised_and_request_well_formed(server):
     assert body["response_format"] == {"type": "json_object"}
     system, user = body["messages"]
     assert system["role"] == "system"
-    assert system["content"] == (PROMPTS_DIR / "goal_status.md").read_text(encoding="utf-8")
+    assert system["content"] == (PROMPTS_DIR / "navigation" / "goal_status.md").read_text(encoding="utf-8")
     texts = [p["text"] for p in user["content"] if p["type"] == "text"]
     assert json.loads(texts[0]) == PAYLOAD
     assert any("R_3" in t for t in texts)
