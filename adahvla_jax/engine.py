@@ -9,6 +9,7 @@ only that instance, with the reason recorded.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import asdict, dataclass, field, replace
 
 import jax
@@ -16,7 +17,7 @@ import numpy as np
 
 from adahvla_jax.evidence import EvidenceLog
 from executors.base import Context
-from harness.api import Task
+from harness.api import ReasonerError, Task
 from harness.reasoners.base import is_privileged
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
@@ -55,6 +56,7 @@ class Outcome:
     sim_seconds: float = 0.0
     goals_reached: int = 0
     metrics: dict = field(default_factory=dict)
+    reasoner_unavailable: int = 0  # asks the reasoner could not answer (ReasonerError from the backend)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -65,6 +67,8 @@ class Reasoners:
 
     def __init__(self, backend, frames: list, truth: list, keys: list, index: dict):
         self.backend, self.frames, self.truth, self.keys, self.index = backend, frames, truth, keys, index
+        self.unavailable = [[0, ""] for _ in keys]  # per instance: failed asks, the last reason
+        self._lock = threading.Lock()  # asks are served from a thread pool
 
     def __call__(self, key: str, kind: str, payload: dict) -> dict:
         b = self.index[key]
@@ -76,11 +80,25 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
-        if is_privileged(self.backend):  # the oracle: ceilings only
-            reply = self.backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
-        else:  # what the harness chose to show, and nothing of the instance or the true pose
-            reply = self.backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
+        try:
+            if is_privileged(self.backend):  # the oracle: ceilings only
+                reply = self.backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
+            else:  # what the harness chose to show, and nothing of the instance or the true pose
+                reply = self.backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
+        except ReasonerError as e:  # the harness sees it as "reasoner unavailable"; the outcome counts it
+            with self._lock:
+                self.unavailable[b][0] += 1
+                self.unavailable[b][1] = str(e)[:300]
+            raise
         return validate_reply(kind, reply)
+
+    def note_unavailable(self, b: int, outcome: "Outcome") -> None:
+        """Record the failed asks in the outcome; an unsuccessful rollout names them in its reason."""
+        n, last = self.unavailable[b]
+        outcome.reasoner_unavailable = n
+        if n and not outcome.metrics.get("success"):
+            outcome.reason = (f"{outcome.reason}; " if outcome.reason else "") + \
+                f"reasoner unavailable at {n} ask(s), last: {last}"
 
 
 def make_world(suite: dict, env_config, instances: list[dict], executor):
@@ -196,6 +214,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
     for b, it in enumerate(items):
         o = outcomes[b]
         o.metrics, o.goals_reached, path = world.outcome(b, bool(declared[b]), o.status == "failed")
+        serve.note_unavailable(b, o)
         if evidence is not None:
             evidence.outcome(b, o.to_json(), path)
     return outcomes

@@ -27,6 +27,8 @@ class HarnessConfig:
     reasoner_error: float = 0.2
     base_url: str = ""
     model: str = ""
+    reasoner_timeout: float = 60.0  # seconds per HTTP attempt (--reasoner openai)
+    reasoner_retries: int = 2  # further attempts after a failed one
 
 
 @dataclass(frozen=True)
@@ -71,8 +73,10 @@ def make_reasoner(cfg: HarnessConfig, seed: int, api_key: str | None, suite: str
     if cfg.reasoner == "openai":
         if not cfg.base_url or not cfg.model:
             raise ValueError("--reasoner openai needs --base-url and --model")
+        from adahvla_jax.registry import is_arm_suite
         from harness.reasoners.openai_compat import OpenAIReasoner
-        return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key)
+        return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key, timeout_s=cfg.reasoner_timeout,
+                              retries=cfg.reasoner_retries, world="tabletop" if is_arm_suite(suite) else "navigation")
     raise ValueError(f"unknown reasoner {cfg.reasoner!r}; known: grounded, openai")
 
 
@@ -123,6 +127,8 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
         items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
     executor = registry.make_executor(executor_name(cfg), **_executor_kwargs(cfg))
     reasoner = reasoner or make_reasoner(cfg.harness, cfg.rollout.seed, api_key, cfg.env.suite)
+    from harness.llm import attach_call_log
+    calls = attach_call_log(reasoner, [outs.get(n) for n in candidates])  # <out>/calls.jsonl, LLM reasoners only
     dirs = [outs.get(n) for n in names]
     evidence = EvidenceLog(dirs, items) if all(dirs) else None
     label = next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates"
@@ -144,6 +150,8 @@ def evaluate_candidates(cfg: EvalConfig, candidates: dict, outs: dict, api_key: 
                         "harness_path": str(candidates[name]),
                         "harness_digest": digests[name], "wall_seconds": round(wall, 2),
                         "batch": len(items), "config": jsonable(asdict(cfg))})
+        if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
+            results["reasoner_calls"] = calls.summary()
         if outs.get(name):
             Path(outs[name]).mkdir(parents=True, exist_ok=True)
             part = "results.json" if cfg.processes == 1 else f"results.p{cfg.process}.json"
@@ -246,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
+    ap.add_argument("--reasoner-timeout", type=float, default=60.0, help="seconds per reasoner HTTP attempt")
+    ap.add_argument("--reasoner-retries", type=int, default=2, help="further attempts after a failed one "
+                    "(none after HTTP 400/401/403/404)")
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
     ap.add_argument("--max-decisions", type=int, default=128, help="cap on decisions per episode")
     ap.add_argument("--camera", default="", help="camera resolution WxH (default: 40x30 navigation, "
@@ -276,7 +287,8 @@ def main(argv=None) -> int:
         executor=ExecutorConfig(name=args.executor),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
-                              base_url=args.base_url, model=args.model),
+                              base_url=args.base_url, model=args.model, reasoner_timeout=args.reasoner_timeout,
+                              reasoner_retries=args.reasoner_retries),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions),
         split=args.split, limit=args.limit, process=process, processes=processes)

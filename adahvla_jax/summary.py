@@ -49,9 +49,13 @@ def summarize(outcomes, repeats: int) -> dict:
         mean, sd = _mean_sd([row[m] for row in rows])
         out[m], out[f"{m}_sd"] = mean, sd
     reasons = Counter(o.reason.split(":")[0] for o in outcomes if o.status == "failed")
+    # an unsuccessful rollout whose reasoner could not answer says so, whatever else ended it
+    unavailable = [getattr(o, "reasoner_unavailable", 0) for o in outcomes]
+    reasons.update("reasoner unavailable" for o, n in zip(outcomes, unavailable) if n and not o.metrics.get("success"))
     out.update({"repeats": repeats, "n_rollouts": len(outcomes),
                 "n_failed": int(sum(o.status == "failed" for o in outcomes)),
                 "failure_reasons": dict(reasons), "per_repeat": rows,
+                "reasoner_unavailable": int(sum(unavailable)),
                 "per_instance": [o.to_json() for o in outcomes]})
     return out
 

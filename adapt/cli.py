@@ -42,6 +42,10 @@ def build_parser():
     ap.add_argument("--model", default="")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY")
     ap.add_argument("--max-tokens-total", type=int, default=2_000_000, help="spend cap for --agents llm")
+    ap.add_argument("--llm-timeout", type=float, default=120.0, help="seconds per agent HTTP attempt")
+    ap.add_argument("--llm-retries", type=int, default=2, help="further agent attempts after a failed one "
+                    "(none after HTTP 400/401/403/404)")
+    ap.add_argument("--llm-max-tokens", type=int, default=4096, help="max_tokens of one agent reply")
     ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
     ap.add_argument("--harness", default="initial", help="candidate 0")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
@@ -96,8 +100,8 @@ def run(args) -> dict:
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
         reasoner = make_reasoner(rcfg.harness, seed, None, args.suite)
-        agents = _agents(args, acfg, reasoner)
         rdir = out / f"restart_{k}"
+        agents = _agents(args, acfg, reasoner, rdir / "calls.jsonl")
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
         t0 = time.perf_counter()
         restart = Restart(rdir, acfg, rcfg, initial, agents, memory)
@@ -159,7 +163,7 @@ def _baseline_paths(out: Path, ecfg, first: dict) -> None:
     plot_trajectories(out, suite, ids, runs=runs)
 
 
-def _agents(args, acfg, reasoner):
+def _agents(args, acfg, reasoner, calls_path=None):
     if args.agents == "offline":
         from adapt.agents import OfflineAgents
         return OfflineAgents(acfg, reasoner)
@@ -167,7 +171,8 @@ def _agents(args, acfg, reasoner):
     if not args.base_url or not args.model:
         raise ValueError("--agents llm needs --base-url and --model")
     return LLMAgents(acfg, reasoner, args.base_url, args.model, os.environ.get(args.api_key_env),
-                     max_tokens_total=args.max_tokens_total)
+                     max_tokens_total=args.max_tokens_total, calls_path=calls_path,
+                     timeout_s=args.llm_timeout, retries=args.llm_retries, max_tokens=args.llm_max_tokens)
 
 
 def main(argv=None) -> int:

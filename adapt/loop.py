@@ -169,7 +169,8 @@ class Restart:
             proposal = self.agents.revise(self.source_path(parent).read_text(), analysis, parent)
             if proposal is None:
                 parent["exhausted"], parent["active"] = True, False
-                self.log(f"  c{parent['index']:02d}: the revision agent abstains (nothing untested)")
+                why = getattr(self.agents, "last_abstain", "") or "nothing untested"
+                self.log(f"  c{parent['index']:02d}: the revision agent abstains ({why})")
                 continue
             try:
                 from adapt.catalogue import apply_edits

@@ -97,6 +97,37 @@ def _ablation_rows(out: Path):
     return rows
 
 
+def calls_rows(out: Path) -> list[tuple]:
+    """Per restart: the agents' calls (restart_k/calls.jsonl) and the reasoner's (every evaluation
+    folder's calls.jsonl; a batch's calls are in each of its candidates' folders, counted once)."""
+    from harness.llm import summarize_calls
+    rows = []
+    for r in _restarts(out):
+        for who, paths in (("agents", [r / "calls.jsonl"]),
+                           ("reasoner", sorted(p for p in r.rglob("calls.jsonl") if p.parent != r))):
+            s = summarize_calls(paths)
+            if s["attempts"]:
+                rows.append((r.name, who, s))
+    return rows
+
+
+def _calls_table(out: Path) -> list[str]:
+    rows = calls_rows(out)
+    if not rows:
+        return []
+    parts = ["<h2>LLM and reasoner calls</h2><table border=1 cellpadding=4><tr><th>restart</th><th>role</th>"
+             "<th>calls</th><th>attempts</th><th>failed calls</th><th>failed attempts by kind</th>"
+             "<th>tokens (estimated)</th><th>s waiting</th><th>s in calls</th></tr>"]
+    for name, who, s in rows:
+        kinds = ", ".join(f"{k} {v}" for k, v in s["failures"].items()) or "none"
+        parts.append(f"<tr><td>{html.escape(name)}</td><td>{who}</td><td>{s['calls']}</td><td>{s['attempts']}</td>"
+                     f"<td>{s['failed_calls']}</td><td>{html.escape(kinds)}</td>"
+                     f"<td>{s['total_tokens']} ({s['estimated_tokens']})</td><td>{s['seconds_waiting']}</td>"
+                     f"<td>{s['seconds_in_calls']}</td></tr>")
+    parts.append("</table>")
+    return parts
+
+
 def write_report(out: Path) -> Path:
     out = Path(out)
     f3 = fig3(out)
@@ -122,6 +153,7 @@ def write_report(out: Path) -> Path:
         parts += [f"<tr><td>{html.escape(n)}</td><td>{html.escape(f)}</td><td>{m * 100:.1f} ± {s * 100:.1f}</td>"
                   f"<td>{k}</td><td>{e}</td><td>{c}</td><td>{v}</td></tr>" for n, f, m, s, k, e, c, v in rows]
         parts.append("</table>")
+    parts += _calls_table(out)
     parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
     if traj.exists():
         parts.append(f"<h2>Single VLA, Initial and Adapted on the same instances</h2><img src='{traj.name}' width=900>")
