@@ -140,7 +140,7 @@ def test_spend_cap_is_checked_before_the_call(server, tmp_path, usage):
             break
     assert refused is not None and "spend cap" in refused and answered >= 1
     spent = r.usage["prompt_tokens"] + r.usage["completion_tokens"]
-    assert spent <= cap + max_tokens
+    assert spent <= cap  # billed no more than estimated here: the cap holds exactly (the bound: + max_tokens)
     lines = [json.loads(x) for x in (tmp_path / "calls.jsonl").read_text().splitlines()]
     assert lines[-1]["status"] == "refused_by_cap" and len(server.requests) == answered  # refused: never sent
     assert summarize_calls(tmp_path / "calls.jsonl")["failures"] == {"refused_by_cap": 1}
@@ -159,7 +159,7 @@ def test_spend_cap_holds_under_concurrent_answers(server, tmp_path):
     with ThreadPoolExecutor(8) as pool:
         out = list(pool.map(ask, range(16)))
     assert any(isinstance(o, dict) for o in out) and any(isinstance(o, str) and "spend cap" in o for o in out)
-    assert r.usage["prompt_tokens"] + r.usage["completion_tokens"] <= cap + max_tokens
+    assert r.usage["prompt_tokens"] + r.usage["completion_tokens"] <= cap  # calls in flight reserve theirs
 
 
 def test_world_prompts(server, tmp_path):
