@@ -126,7 +126,7 @@ class _FakeLLM(BaseHTTPRequestHandler):
 
     def do_POST(self):
         body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
-        role = json.loads(body["messages"][-1]["content"])["role"]
+        role = json.loads(body["messages"][1]["content"])["role"]  # [-1] may be a retry's feedback
         _FakeLLM.calls.append((role, self.headers.get("Authorization")))
         queue = _FakeLLM.script[role]
         kind, content = queue.pop(0) if len(queue) > 1 else queue[0]
@@ -150,7 +150,8 @@ def test_llm_agents_against_a_fake_server(tmp_path, monkeypatch):
     from adapt.llm_agents import LLMAgents
     good = BY_NAME["progress-confirm-twice"]
     hyp = {"hypotheses": [{"name": "confirm", "signature": "lost_after_advance", "mechanism": "progress",
-                           "hypothesis": "single verdict advances too early", "evidence": [],
+                           "hypothesis": "single verdict advances too early",
+                           "evidence": [{"rollout": "x/r0", "request_ids": [3]}],
                            "expected_effect": "fewer early advances", "indicator": "tag logged",
                            "falsifier": "no change"}]}
     _FakeLLM.script = {
@@ -170,18 +171,23 @@ def test_llm_agents_against_a_fake_server(tmp_path, monkeypatch):
     try:
         acfg, ecfg = _cfgs(budget=5)
         agents = LLMAgents(acfg, make_reasoner(ecfg.harness, 0, None), f"http://127.0.0.1:{server.server_port}/v1",
-                           "fake-model", "sk-test-secret", timeout_s=1.0, retries=1, backoff_s=0.01)
+                           "fake-model", "sk-test-secret", timeout_s=1.0, retries=1, backoff_s=0.01,
+                           calls_path=tmp_path / "r0" / "calls.jsonl")
         r = Restart(tmp_path / "r0", acfg, ecfg, registry.HARNESSES["initial"], agents, AdaptationMemory(None))
         r.run()
     finally:
         server.shutdown()
     g = json.loads((tmp_path / "r0" / "graph.json").read_text())
     statuses = [(n["status"], n["review"]["reason"]) for n in g["nodes"][1:]]
-    assert statuses[0][0] == "ineligible" and "does not apply" in statuses[0][1]
-    assert statuses[1][0] == "evaluated"
+    # the edit that does not apply is rejected and retried (the model is told why): the good one is c01
+    assert statuses[0][0] == "evaluated" and "eligible" in statuses[0][1]
+    calls = [json.loads(line) for line in (tmp_path / "r0" / "calls.jsonl").read_text().splitlines()]
+    assert any(c["role"] == "revision" and c["status"] == "invalid" and "exactly once" in c["error"] for c in calls)
+    assert any(c["role"] == "revision" and c["status"] == "malformed" for c in calls)
+    assert any(c["role"] == "assessment" and c["status"] == "timeout" for c in calls)
     assert any("revision" in f for f in agents.failures)  # the malformed replies, recorded
     assert any("assessment" in f for f in agents.failures)  # the timeout, recorded
-    assert g["nodes"][2]["assessment"]["verdict"] in ("supported", "falsified", "untested")
+    assert g["nodes"][1]["assessment"]["verdict"] in ("supported", "falsified", "untested")
     assert all(auth == "Bearer sk-test-secret" for _, auth in _FakeLLM.calls)
     assert agents.chat.usage["requests"] >= len(_FakeLLM.calls) and agents.chat.usage["prompt_tokens"] > 0
     for f in (tmp_path / "r0").rglob("*"):
