@@ -227,3 +227,4 @@ def test_engine_counts_unavailable_asks_in_the_outcome_and_summary(server):
     s = summarize([failed, lucky], 1)
     assert s["reasoner_unavailable"] == 3 and s["failure_reasons"] == {"reasoner unavailable": 1}
     assert s["per_instance"][0]["reasoner_unavailable"] == 2
+

@@ -1,0 +1,45 @@
+"""An evaluation whose reasoner never answers says so: in each outcome, in results.json and in
+calls.jsonl (one navigation instance, a few decisions, on the C engine)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from harness.llm import summarize_calls
+from tests.fake_chat_server import FakeChatServer, http_error
+
+KEY = "sk-test-eval-SECRET-777"
+
+
+@pytest.fixture
+def server(monkeypatch):
+    for var in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
+        monkeypatch.delenv(var, raising=False)
+    fake = FakeChatServer()
+    yield fake
+    fake.close()
+
+
+def test_an_evaluation_with_an_unreachable_reasoner_says_so(server, tmp_path):
+    """End to end on one navigation instance: every ask gets HTTP 401, the harness holds, and
+    results.json, the outcome and calls.jsonl all say why (not '0 failed, failure_reasons {}')."""
+    from adahvla_jax.engine import RolloutConfig
+    from adahvla_jax.evaluate import EvalConfig, HarnessConfig, evaluate
+    from envs_mjx.go2.nav_env import EnvConfig
+    server.set(http_error(401))
+    cfg = EvalConfig(env=EnvConfig(width=16, height=12, backend="mujoco"),
+                     harness=HarnessConfig(reasoner="openai", base_url=server.url, model="fake-model"),
+                     rollout=RolloutConfig(repeats=1, max_decisions=4), limit=1)
+    evaluate(cfg, tmp_path, api_key=KEY, show_progress=False)
+    res = json.loads((tmp_path / "results.json").read_text())
+    (o,) = res["per_instance"]
+    n = len(server.requests)
+    assert n >= 2 and o["reasoner_unavailable"] == n  # the plan at reset and one ask per decision, all refused
+    assert "reasoner unavailable" in o["reason"] and "HTTP 401" in o["reason"]
+    assert res["reasoner_unavailable"] == n and res["failure_reasons"]["reasoner unavailable"] == 1
+    calls = res["reasoner_calls"]
+    assert calls["calls"] == calls["failed_calls"] == n and calls["failures"] == {"http_401": n}
+    assert summarize_calls(tmp_path / "calls.jsonl") == calls
+    assert KEY not in (tmp_path / "calls.jsonl").read_text() + (tmp_path / "results.json").read_text()
