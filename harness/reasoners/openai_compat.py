@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from harness.api import REASONER_KINDS, ReasonerError
-from harness.llm import CallLog, ChatClient, LLMCallError, parse_content  # noqa: F401 - re-exported
+from harness.llm import CallLog, ChatClient, LLMCallError
 from harness.reasoners.base import FrameView
 from harness.reasoners.schema import validate_reply
 
