@@ -87,6 +87,7 @@ def run(args) -> dict:
     from adapt.loop import Restart
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
+    from harness.llm import summarize_calls
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     acfg, ecfg = _configs(args)
@@ -129,7 +130,7 @@ def run(args) -> dict:
                "success_rate_sd": res["success_rate_sd"], "test": {k2: res[k2] for k2 in (
                    *res.get("metrics", ["success", "spl", "navigation_error", "oracle_success", "path_length"])[1:],
                    "n_rollouts", "n_failed")},
-               "wall_seconds": round(time.perf_counter() - t0, 1)}
+               "wall_seconds": round(time.perf_counter() - t0, 1), "agent_calls": summarize_calls(rdir / "calls.jsonl")}
         atomic_write(rdir / "selected.json", json.dumps(doc, indent=1))
         print(f"  selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}", flush=True)
         selected.append(doc)
