@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
+    ap.add_argument("--reasoner-timeout", type=float, default=60.0, help="seconds per reasoner HTTP attempt")
+    ap.add_argument("--reasoner-retries", type=int, default=2, help="further attempts after a failed one "
+                    "(none after HTTP 400/401/403/404)")
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
     ap.add_argument("--max-decisions", type=positive_int, default=128, help="cap on decisions per episode")
     ap.add_argument("--camera", type=parse_camera, default=(0, 0),
@@ -108,7 +111,8 @@ def config_from_args(args, process: int = 0, processes: int = 1):
         executor=ExecutorConfig(name=args.executor),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
-                              reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model),
+                              reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,
+                              reasoner_timeout=args.reasoner_timeout, reasoner_retries=args.reasoner_retries),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions),
         split=args.split, limit=args.limit, process=process, processes=processes)

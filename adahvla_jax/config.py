@@ -36,8 +36,10 @@ class HarnessConfig:
     reasoner: str = "grounded"
     reasoner_error: float = 0.2  # grounded (privileged) reasoner: error rate near a goal
     reasoner_skill: float = 0.8  # perceiving reasoner: 1 = perceives perfectly what its frames show
-    base_url: str = ""
+    base_url: str = ""  # openai reasoner: the endpoint, the model, seconds per attempt, further attempts
     model: str = ""
+    reasoner_timeout: float = 60.0
+    reasoner_retries: int = 2
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,10 @@ def build_parser():
     ap.add_argument("--model", default="")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY")
     ap.add_argument("--max-tokens-total", type=int, default=2_000_000, help="spend cap for --agents llm")
+    ap.add_argument("--llm-timeout", type=float, default=120.0, help="seconds per agent HTTP attempt")
+    ap.add_argument("--llm-retries", type=int, default=2, help="further agent attempts after a failed one "
+                    "(none after HTTP 400/401/403/404)")
+    ap.add_argument("--llm-max-tokens", type=int, default=4096, help="max_tokens of one agent reply")
     ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
     ap.add_argument("--harness", default="initial", help="candidate 0")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
@@ -81,6 +85,7 @@ def run(args) -> dict:
     from adapt.loop import Restart
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
+    from harness.llm import summarize_calls
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     acfg, ecfg = _configs(args)
@@ -95,8 +100,8 @@ def run(args) -> dict:
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
         reasoner = make_reasoner(rcfg, base.world, seed=seed)
-        agents = _agents(args, acfg, reasoner)
         rdir = out / f"restart_{k}"
+        agents = _agents(args, acfg, reasoner, rdir / "calls.jsonl")
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
         t0 = time.perf_counter()
         restart = Restart(rdir, acfg, rcfg, initial, agents, memory)
@@ -124,7 +129,7 @@ def run(args) -> dict:
                "success_rate_sd": res["success_rate_sd"], "test": {k2: res[k2] for k2 in (
                    *res.get("metrics", ["success", "spl", "navigation_error", "oracle_success", "path_length"])[1:],
                    "n_rollouts", "n_failed")},
-               "wall_seconds": round(time.perf_counter() - t0, 1)}
+               "wall_seconds": round(time.perf_counter() - t0, 1), "agent_calls": summarize_calls(rdir / "calls.jsonl")}
         atomic_write(rdir / "selected.json", json.dumps(doc, indent=1))
         print(f"  selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}", flush=True)
         selected.append(doc)
@@ -156,7 +161,7 @@ def _baseline_paths(out: Path, base, first: dict) -> None:
     load(base.world.compare_plot)(out, run.suite, run.instance_ids(), runs)
 
 
-def _agents(args, acfg, reasoner):
+def _agents(args, acfg, reasoner, calls_path=None):
     if args.agents == "offline":
         from adapt.agents import OfflineAgents
         return OfflineAgents(acfg, reasoner)
@@ -164,7 +169,8 @@ def _agents(args, acfg, reasoner):
     if not args.base_url or not args.model:
         raise ValueError("--agents llm needs --base-url and --model")
     return LLMAgents(acfg, reasoner, args.base_url, args.model, os.environ.get(args.api_key_env),
-                     max_tokens_total=args.max_tokens_total)
+                     max_tokens_total=args.max_tokens_total, calls_path=calls_path,
+                     timeout_s=args.llm_timeout, retries=args.llm_retries, max_tokens=args.llm_max_tokens)
 
 
 def main(argv=None) -> int:

@@ -65,6 +65,8 @@ class Run:
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
+        from harness.call_log import attach_call_log
+        calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]
         evidence = EvidenceLog(dirs, items) if dirs and all(dirs) else None
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
@@ -82,6 +84,8 @@ class Run:
                             "harness": name, "harness_path": str(candidates[name]),
                             "harness_digest": digests[name], "wall_seconds": round(wall, 2),
                             "batch": len(items), "config": to_json(cfg)})
+            if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
+                results["reasoner_calls"] = calls.summary()
             if outs.get(name):
                 part = "results.json" if cfg.processes == 1 else f"results.p{cfg.process}.json"
                 write_json(Path(outs[name]) / part, results)

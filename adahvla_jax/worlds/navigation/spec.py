@@ -15,11 +15,12 @@ def perceiving(cfg, seed: int, api_key):
     return PerceivingReasoner(skill=cfg.reasoner_skill, seed=seed)
 
 
-def openai(cfg, seed: int, api_key):
+def openai(cfg, seed: int, api_key, prompts: str = "navigation"):
     from harness.reasoners.openai_compat import OpenAIReasoner
     if not cfg.base_url or not cfg.model:
         raise ValueError("--reasoner openai needs --base-url and --model")
-    return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key)
+    return OpenAIReasoner(cfg.base_url, cfg.model, api_key=api_key, timeout_s=cfg.reasoner_timeout,
+                          retries=cfg.reasoner_retries, world=prompts)
 
 
 def executor_kwargs(name: str, cfg) -> dict:

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 from adahvla_jax.worlds import REVISIONS, World
-from adahvla_jax.worlds.navigation.spec import openai
+from adahvla_jax.worlds.navigation import spec as _navigation
 
 
 def grounded(cfg, seed: int, api_key):
     from harness.reasoners.grounded_arm import GroundedArmReasoner
     return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
+
+
+def openai(cfg, seed: int, api_key):
+    return _navigation.openai(cfg, seed, api_key, prompts="tabletop")
 
 
 def perceiving(cfg, seed: int, api_key):
@@ -42,7 +46,7 @@ WORLD = World(
                "arena-tiny-vla": "executors.vla.head:load"},
     harnesses={"initial": REVISIONS / "initial_arm.py", "single-vla": REVISIONS / "single_vla.py"},
     reasoners={"grounded": f"{__name__}:grounded", "perceiving": f"{__name__}:perceiving",
-               "openai": openai.__module__ + ":openai"},
+               "openai": f"{__name__}:openai"},
     camera=(64, 48),
     metrics=(("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
              ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),
