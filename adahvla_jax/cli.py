@@ -97,8 +97,16 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
     ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
+    add_cache_option(ap)
     ap.add_argument("--no-progress", action="store_true")
     return ap
+
+
+def add_cache_option(ap) -> None:
+    from envs_mjx.jax_setup import default_cache_dir
+    ap.add_argument("--jax-cache", default=default_cache_dir(), metavar="DIR",
+                    help="JAX's persistent compilation cache: a repeated run loads its compiled segments "
+                         "(default %(default)s; '' turns it off)")
 
 
 def config_from_args(args, process: int = 0, processes: int = 1):
@@ -126,8 +134,9 @@ def register_worlds(specs) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from envs_mjx.jax_setup import prepare_jax
+    from envs_mjx.jax_setup import compilation_cache, prepare_jax
     prepare_jax()
+    compilation_cache(args.jax_cache)
     from adahvla_jax.evaluate import evaluate
     from adahvla_jax.sharding import initialize_distributed
     from adahvla_jax.summary import print_table

@@ -10,7 +10,11 @@ only that instance, with the reason recorded.
 from __future__ import annotations
 
 import threading
+import time
+from collections import defaultdict
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
+from typing import Any
 
 import jax
 import numpy as np
@@ -25,13 +29,16 @@ from harness.sandbox import HarnessPool
 
 @dataclass
 class Item:
-    """One rollout: a harness revision (by digest) on one instance, one repeat."""
+    """One rollout: a harness revision (by digest) on one instance, one repeat. ``seed`` and
+    ``reasoner`` override the batch's for this rollout (several restarts share one batch)."""
 
     key: str
     digest: str
     instance: dict
     repeat: int
     options: dict = field(default_factory=dict)
+    seed: int | None = None
+    reasoner: Any = None
 
 
 @dataclass
@@ -53,10 +60,12 @@ class Outcome:
 
 
 class Reasoners:
-    """Parent-side reasoner service: resolves frame references, calls the backend, validates."""
+    """Parent-side reasoner service: resolves frame references, calls the backend (one for the
+    batch, or one per instance), validates."""
 
     def __init__(self, backend, frames: list, truth: list, keys: list, index: dict):
-        self.backend, self.frames, self.truth, self.keys, self.index = backend, frames, truth, keys, index
+        self.backends = backend if isinstance(backend, list) else [backend] * len(keys)
+        self.frames, self.truth, self.keys, self.index = frames, truth, keys, index
         self.unavailable = [[0, ""] for _ in keys]  # per instance: failed asks, the last reason
         self._lock = threading.Lock()  # asks are served from a thread pool
 
@@ -70,11 +79,12 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
+        backend = self.backends[b]
         try:
-            if is_privileged(self.backend):  # the oracle: ceilings only
-                reply = self.backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
+            if is_privileged(backend):  # the oracle: ceilings only
+                reply = backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
             else:  # what the harness chose to show, and nothing of the instance or the true pose
-                reply = self.backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
+                reply = backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
         except ReasonerError as e:  # the harness sees it as "reasoner unavailable"; the outcome counts it
             with self._lock:
                 self.unavailable[b][0] += 1
@@ -105,16 +115,20 @@ class Batch:
     def __init__(self, items: list[Item], suite: dict, env_config, executor, revisions: dict,
                  reasoner, config, evidence: EvidenceLog | None = None):
         self.items, self.executor, self.evidence, self.config = items, executor, evidence, config
+        self.timing: dict[str, float] = defaultdict(float)  # seconds by part of the loop (results["timing"])
+        t0 = time.perf_counter()
         B = self.B = len(items)
         self.pads = items[-1:] * padding(env_config.backend, B)  # never active: see padding()
         self.world = make_world(suite, env_config, [it.instance for it in items + self.pads], executor)
-        keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(config.seed), i))(
-            np.array([hash_seed(it.instance["id"], it.repeat) for it in items + self.pads], np.uint32))
+        seeds = np.array([config.seed if it.seed is None else it.seed for it in items + self.pads], np.uint32)
+        keys = jax.vmap(lambda s, i: jax.random.fold_in(jax.random.PRNGKey(s), i))(
+            seeds, np.array([hash_seed(it.instance["id"], it.repeat) for it in items + self.pads], np.uint32))
         self.carry = self.world.init(keys)
         self.outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
         self.frames: list[dict] = [{} for _ in items]
-        truth = [self.world.truth(b) if is_privileged(reasoner) else None for b in range(B)]
-        self.serve = Reasoners(reasoner, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
+        backends = [reasoner if it.reasoner is None else it.reasoner for it in items]
+        truth = [self.world.truth(b) if is_privileged(backends[b]) else None for b in range(B)]
+        self.serve = Reasoners(backends, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
                                {it.key: b for b, it in enumerate(items)})
         n = B + len(self.pads)
         self.active = np.arange(n) < B
@@ -127,6 +141,15 @@ class Batch:
         self.pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
                                 memory_mb=config.harness_memory_mb)
         self._pending = None
+        self.timing["build (world, batch, initial state)"] += time.perf_counter() - t0
+
+    @contextmanager
+    def clock(self, part: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timing[part] += time.perf_counter() - t
 
     def encode(self, text: str) -> dict:
         if text not in self._encoded:
@@ -138,9 +161,10 @@ class Batch:
         self.outcomes[b].status, self.outcomes[b].reason = status, reason
 
     def reset(self, suite_version: str) -> None:
-        res = self.pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
-                                                        suite_version, dict(it.options))) for it in self.items],
-                              self.serve)
+        with self.clock("harness (workers, reasoner)"):
+            res = self.pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
+                                                            suite_version, dict(it.options))) for it in self.items],
+                                  self.serve)
         for b, it in enumerate(self.items):
             r = res[it.key]
             if r.ok:
@@ -152,13 +176,15 @@ class Batch:
         """Every live instance's Handoff at boundary R; False when no instance is left running."""
         t, n = R * self.world.dt, len(self.active)
         live = np.flatnonzero(self.active)
-        views = self.world.views(R, t, live)
+        with self.clock("frames (boundary views)"):
+            views = self.world.views(R, t, live)
         steps = []
         for b in live:
             self.frames[b][R] = views[b]
             it = self.items[b]
             steps.append((it.key, it.digest, self.state[it.key], self.world.observation(b, views[b])))
-        results = self.pool.step(steps, self.serve) if steps else {}
+        with self.clock("harness (workers, reasoner)"):
+            results = self.pool.step(steps, self.serve) if steps else {}
         queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
         for b, it in enumerate(self.items):
             text = self.prev_query[b] or ""
@@ -171,7 +197,8 @@ class Batch:
                     self.state[it.key] = r.state
                     h = r.handoff
                     if self.evidence is not None:
-                        self.evidence.decision(b, R, t, self.world.pose_record(b), views[b].rgb, h)
+                        with self.clock("evidence"):
+                            self.evidence.decision(b, R, t, self.world.pose_record(b), views[b].rgb, h)
                     if h["stop"]:
                         self.declared[b] = True
                         self.active[b] = False
@@ -191,14 +218,16 @@ class Batch:
         t, dt = R * self.world.dt, self.world.dt
         query, ctx = self._pending
         was_active = self.active.copy()
-        self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
+        with self.clock("first segment (compile + run)" if R == 0 else "segments"):
+            self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
         for b in np.flatnonzero(was_active):
             if not finite[b]:
                 self.fail(b, "failed", f"physics: non-finite or diverged state in the segment after R_{R} "
                                        f"(t={t:.1f}-{t + dt:.1f} s)")
                 continue
             if self.evidence is not None:
-                self.evidence.segment(b, R, *records[b])
+                with self.clock("evidence"):
+                    self.evidence.segment(b, R, *records[b])
             self.outcomes[b].sim_seconds = t + dt
             if t + dt >= self.max_seconds - 1e-9:
                 self.fail(b, "timeout", f"time limit of {self.max_seconds:.0f} sim-seconds reached")
@@ -211,7 +240,8 @@ class Batch:
             o.metrics, o.goals_reached, path = self.world.outcome(b, bool(self.declared[b]), o.status == "failed")
             self.serve.note_unavailable(b, o)
             if self.evidence is not None:
-                self.evidence.outcome(b, o.to_json(), path)
+                with self.clock("evidence"):
+                    self.evidence.outcome(b, o.to_json(), path)
         return self.outcomes
 
     def close(self) -> None:
@@ -221,8 +251,9 @@ class Batch:
 
 def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: dict,
               reasoner, config, evidence: EvidenceLog | None = None,
-              progress=None) -> list[Outcome]:
-    """Roll out every item to completion; returns one Outcome per item, in order."""
+              progress=None, timing: dict | None = None) -> list[Outcome]:
+    """Roll out every item to completion; returns one Outcome per item, in order. ``timing``, if
+    given, receives the seconds spent per part of the loop."""
     batch = Batch(items, suite, env_config, executor, revisions, reasoner, config, evidence)
     try:
         batch.reset(suite["version"])
@@ -235,6 +266,8 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
         return batch.finish()
     finally:
         batch.close()
+        if timing is not None:
+            timing.update({k: round(v, 3) for k, v in batch.timing.items()})
 
 
 def padding(backend: str, B: int) -> int:

@@ -58,3 +58,6 @@ def print_table(results: dict) -> None:
     print("  " + "".join(f"{f(key, pct):<16}" for _, key, pct in cols))
     if results["failure_reasons"]:
         print(f"  failures: {results['failure_reasons']}")
+    if results.get("timing"):
+        parts = sorted(results["timing"].items(), key=lambda kv: -kv[1])
+        print("  time: " + ", ".join(f"{k} {v:.1f} s" for k, v in parts if v >= 0.05))

@@ -15,11 +15,10 @@ import argparse
 import json
 import os
 import sys
-import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from adahvla_jax.cli import positive_int
+from adahvla_jax.cli import add_cache_option, positive_int
 from adapt.graph import atomic_write
 
 
@@ -63,6 +62,7 @@ def build_parser():
     ap.add_argument("--single-agent", action="store_true", help="ablation: one agent does every role")
     ap.add_argument("--merge-evidence-hypotheses", action="store_true",
                     help="ablation: observations and explanations in one list")
+    add_cache_option(ap)
     return ap
 
 
@@ -82,10 +82,12 @@ def _configs(args):
 def run(args) -> dict:
     from adahvla_jax.config import to_json
     from adahvla_jax.evaluate import build_run, make_reasoner
-    from adapt.loop import Restart
+    from adapt.loop import Restart, run_restarts
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
+    from adapt.timing import PhaseTimer
     from harness.llm import summarize_calls
+    timer = PhaseTimer()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     acfg, ecfg = _configs(args)
@@ -93,55 +95,86 @@ def run(args) -> dict:
                                                           for k, v in vars(args).items()},
                                                  "adapt": asdict(acfg), "eval": to_json(ecfg)}, indent=1))
     memory = AdaptationMemory(args.memory or out / "memory")
-    base = build_run(ecfg)  # resolves the world, suite, executor: bad input fails here, before any rollout
+    with timer.phase("start-up (world, suite, executor)"):
+        base = build_run(ecfg)  # resolves the world, suite, executor: bad input fails here, before any rollout
     initial = base.harness(args.harness)
-    selected = []
+    restarts = []
     for k in range(args.restarts):
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
-        reasoner = make_reasoner(rcfg, base.world, seed=seed)
         rdir = out / f"restart_{k}"
-        agents = _agents(args, acfg, reasoner, rdir / "calls.jsonl")
+        agents = _agents(args, acfg, make_reasoner(rcfg, base.world, seed=seed), rdir / "calls.jsonl")
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
-        t0 = time.perf_counter()
-        restart = Restart(rdir, acfg, rcfg, initial, agents, memory)
-        best = restart.run()
-        # held-out test, after selection and outside everything the agents see; with the
-        # evaluation's own seed (as the Single VLA and Initial Harness are tested), so that the
-        # restarts' test figures differ only by the harness each selected, on the same rollouts
-        test_cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.test_repeats,
-                                                               seed=args.seed))
-        sel_dir = rdir / "test" / f"c{best['index']:02d}"
-        if not (sel_dir / "results.json").exists():
-            build_run(test_cfg).score({"selected": restart.source_path(best)}, {"selected": sel_dir},
-                                      label=f"test: selected c{best['index']:02d}")
-        res = json.loads((sel_dir / "results.json").read_text())
-        others = [n for n in restart.graph.evaluated() if not (rdir / "test" / f"all_c{n['index']:02d}" / "results.json").exists()]
-        if others and args.report_test_repeats > 0:
-            cfg = replace(rcfg, split="test", rollout=replace(rcfg.rollout, repeats=args.report_test_repeats,
-                                                              seed=args.seed))
-            build_run(cfg).score({f"c{n['index']:02d}": restart.source_path(n) for n in others},
-                                 {f"c{n['index']:02d}": rdir / "test" / f"all_c{n['index']:02d}" for n in others},
-                                 label=f"test: {len(others)} candidates for the report")
-        doc = {"restart": k, "seed": seed, "candidate": best["index"], "source": str(restart.source_path(best)),
+        restarts.append(Restart(rdir, acfg, rcfg, initial, agents, memory,
+                                log=(lambda msg, k=k: print(f"[r{k}] {msg.strip()}" if args.restarts > 1 else msg,
+                                                            flush=True)), timer=timer))
+    bests = run_restarts(restarts, lambda msg: print(msg, flush=True))
+    with timer.phase("test rollouts (held-out split)"):
+        _score_test(restarts, bests, args, base)
+    selected = []
+    for k, (restart, best) in enumerate(zip(restarts, bests)):
+        rdir = restart.rdir
+        res = json.loads((rdir / "test" / f"c{best['index']:02d}" / "results.json").read_text())
+        doc = {"restart": k, "seed": args.seed + k, "candidate": best["index"], "source": str(restart.source_path(best)),
                "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
                "adapt_success_rate": best["adapt"]["success_rate"], "success_rate": res["success_rate"],
                "success_rate_sd": res["success_rate_sd"], "test": {k2: res[k2] for k2 in (
-                   *res.get("metrics", ["success", "spl", "navigation_error", "oracle_success", "path_length"])[1:],
-                   "n_rollouts", "n_failed")},
-               "wall_seconds": round(time.perf_counter() - t0, 1), "agent_calls": summarize_calls(rdir / "calls.jsonl")}
+                   *res["metrics"][1:], "n_rollouts", "n_failed")},
+               "wall_seconds": round(timer.to_json()["wall_s"], 1), "agent_calls": summarize_calls(rdir / "calls.jsonl")}
         atomic_write(rdir / "selected.json", json.dumps(doc, indent=1))
-        print(f"  selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}", flush=True)
+        print(f"restart {k}: selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}",
+              flush=True)
         selected.append(doc)
     import numpy as np
     srs = [d["success_rate"] for d in selected]
     top = {"success_rate": float(np.mean(srs)), "success_rate_sd": float(np.std(srs, ddof=1)) if len(srs) > 1 else 0.0,
            "restarts": selected, "split": "test", "suite": args.suite}
     atomic_write(out / "selected.json", json.dumps(top, indent=1))
-    if base.world.compare_plot:
-        _baseline_paths(out, base, selected[0])
-    write_report(out)
+    with timer.phase("report (paths plot, figures, html)"):
+        if base.world.compare_plot:
+            _baseline_paths(out, base, selected[0])
+        timer.save(out / "timings.json")
+        write_report(out)
+    timer.save(out / "timings.json")
     return top
+
+
+def _score_test(restarts, bests, args, base) -> None:
+    """The held-out test, after selection and outside everything the agents see, in ONE batch: each
+    restart's selected harness (--test-repeats) and every other evaluated candidate (the report's
+    SR per candidate, --report-test-repeats). All with the evaluation's own seed and reasoner (as
+    the Single VLA and Initial Harness are tested), so the restarts' figures differ only by the
+    harness each selected; a source shared by several candidates is rolled out once."""
+    import shutil
+
+    from adahvla_jax.evaluate import build_run
+    wanted = []  # (folder, source path, repeats)
+    for r, best in zip(restarts, bests):
+        wanted.append((r.rdir / "test" / f"c{best['index']:02d}", r.source_path(best), args.test_repeats))
+        if args.report_test_repeats > 0:
+            wanted += [(r.rdir / "test" / f"all_c{n['index']:02d}", r.source_path(n), args.report_test_repeats)
+                       for n in r.graph.evaluated()]
+    todo = {}  # (digest, repeats) -> [folders]
+    for folder, src, reps in wanted:
+        if not (folder / "results.json").exists():
+            todo.setdefault((_digest_of(src), reps), []).append((folder, src))
+    if not todo:
+        return
+    names = {f"t{i:02d}": key for i, key in enumerate(todo)}
+    cfg = replace(base.config, split="test", rollout=replace(base.config.rollout, seed=args.seed))
+    build_run(cfg).score({n: todo[key][0][1] for n, key in names.items()}, {n: todo[key][0][0] for n, key in names.items()},
+                         label=f"test split: {len(names)} distinct candidates",
+                         repeats={n: key[1] for n, key in names.items()})
+    for key, folders in todo.items():
+        first = folders[0][0]
+        for folder, _ in folders[1:]:  # the same source and seeds: the same rollouts
+            shutil.rmtree(folder, ignore_errors=True)
+            shutil.copytree(first, folder)
+
+
+def _digest_of(path: Path) -> str:
+    from harness.sandbox import revision_digest
+    return revision_digest(Path(path).read_text())
 
 
 def _baseline_paths(out: Path, base, first: dict) -> None:
@@ -187,8 +220,9 @@ def main(argv=None) -> int:
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else
                     (None if v == "None" else v))
-    from envs_mjx.jax_setup import prepare_jax
+    from envs_mjx.jax_setup import compilation_cache, prepare_jax
     prepare_jax()
+    compilation_cache(args.jax_cache)
     from adahvla_jax.cli import check_out, register_worlds
     try:
         register_worlds(args.world)

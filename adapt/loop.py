@@ -1,11 +1,14 @@
-"""The multi-agent adaptation loop (paper III-C/D), one restart.
+"""The multi-agent adaptation loop (paper III-C/D): independent restarts, run in lockstep.
 
 Each round: the up-to-W active leaves each get an analysis (evidence -> hypotheses) and a revision
 (c' = c + delta, recorded with its hypothesis and predicted effect before any rollout); each child
 passes source/interface review and a sandboxed smoke rollout or is recorded ineligible; all eligible
 children are scored on the adaptation split in ONE batch; each child is assessed against its parent
-on the same instances and seeds through the attribution gate. The graph is saved after every step,
-so ``--resume`` repeats at most the step that was interrupted.
+on the same instances and seeds through the attribution gate. Restarts advance round by round
+together, so one batch holds the smoke rollouts, and one the scoring, of every restart's round;
+each restart keeps its own seed and reasoner, and a rollout does not depend on what shares its
+batch, so this is the same search as running the restarts one after another. The graph is saved
+after every step, so ``--resume`` repeats at most the step that was interrupted.
 
 Agents see only adaptation-split artefacts (``AgentView``); held-out test results are produced
 after selection, under ``test/``, and never enter the graph or the agents' inputs.
@@ -22,7 +25,8 @@ from adahvla_jax.evaluate import executor_name
 from adapt.assess import compare
 from adapt.graph import RevisionGraph
 from adapt.memory import AdaptationMemory
-from adapt.review import review
+from adapt.review import review_all
+from adapt.timing import PhaseTimer
 
 
 @dataclass(frozen=True)
@@ -44,8 +48,9 @@ def _digest(text: str) -> str:
 
 class Restart:
     def __init__(self, rdir: Path, acfg: AdaptConfig, eval_cfg, initial: Path, agents, memory: AdaptationMemory,
-                 log=print):
+                 log=print, timer: PhaseTimer | None = None):
         self.rdir, self.acfg, self.eval_cfg, self.agents, self.memory, self.log = rdir, acfg, eval_cfg, agents, memory, log
+        self.timer = timer or PhaseTimer()
         (rdir / "candidates").mkdir(parents=True, exist_ok=True)
         gpath = rdir / "graph.json"
         if gpath.exists():
@@ -69,50 +74,49 @@ class Restart:
         depth = 0 if parent is None else self.graph.nodes[parent]["depth"] + 1
         node = self.graph.add(parent=parent, source=rel, digest=_digest(source), revision=revision,
                               hypothesis=hypothesis, predicted_effect=predicted, edits=edits, depth=depth)
-        ok, reason = (True, "initial harness") if parent is None else review(self.source_path(node), self.eval_cfg)
-        node["review"] = {"eligible": ok, "reason": reason}
-        if not ok:
-            node["status"] = "ineligible"
+        node["review"] = {"eligible": True, "reason": "initial harness"} if parent is None else None
         self.graph.save()
         return node
 
+    def unreviewed(self) -> list[dict]:
+        return [n for n in self.graph.nodes if n["review"] is None]
+
+    def set_review(self, node: dict, ok: bool, reason: str) -> None:
+        node["review"] = {"eligible": ok, "reason": reason}
+        if not ok:
+            node["status"] = "ineligible"
+        self.log(f"  c{node['index']:02d} <- c{node['parent']:02d} + {node['revision']} ({reason})")
+
+    def pending(self) -> list[dict]:
+        """Reviewed, eligible candidates waiting for their adaptation-split scores."""
+        return [n for n in self.graph.nodes if n["status"] == "proposed" and n["review"] is not None]
+
     # ---- the loop ---------------------------------------------------------------------------
     def run(self) -> dict:
+        return run_restarts([self], self.log)[0]
+
+    def wants_more(self) -> bool:
+        return not self.graph.data["done"] and len(self.graph.nodes) < self.acfg.budget
+
+    def finish(self) -> dict:
         g = self.graph
-        while True:
-            self._evaluate_pending()
-            self._assess_pending()
-            if g.data["done"] or len(g.nodes) >= self.acfg.budget:
-                break
-            if not self._propose_round():
-                break
         if not g.data["done"]:
             g.data["selected"] = g.best(self.acfg.select)["index"]
             g.data["done"] = True
             g.save()
         return g.nodes[g.data["selected"]]
 
-    def _evaluate_pending(self):
-        from adahvla_jax.evaluate import evaluate_candidates
-        pending = [n for n in self.graph.nodes if n["status"] == "proposed"]
-        if not pending:
-            return
-        cfg = replace(self.eval_cfg, split="adapt", rollout=replace(self.eval_cfg.rollout, repeats=self.acfg.repeats))
-        for n in pending:  # a step interrupted mid-batch is redone from scratch
-            shutil.rmtree(self.adapt_dir(n), ignore_errors=True)
-        names = {f"c{n['index']:02d}": self.source_path(n) for n in pending}
-        outs = {f"c{n['index']:02d}": self.adapt_dir(n) for n in pending}
-        self.log(f"  scoring {', '.join(names)} on the adaptation split in one batch")
-        res = evaluate_candidates(cfg, names, outs, reasoner=self.agents.reasoner)
-        for n in pending:
-            r = res[f"c{n['index']:02d}"]
-            n["adapt"] = {"success_rate": r["success_rate"], "success_rate_sd": r["success_rate_sd"],
-                          "successes": int(sum(bool(o["metrics"].get("success")) for o in r["per_instance"])),
-                          "n": len(r["per_instance"]), "n_failed": r["n_failed"]}
-            n["status"] = "evaluated"
-            if n["parent"] is None:
-                n["active"] = True
-        self.graph.save()
+    def record_scores(self, node: dict, r: dict) -> None:
+        node["adapt"] = {"success_rate": r["success_rate"], "success_rate_sd": r["success_rate_sd"],
+                         "successes": int(sum(bool(o["metrics"].get("success")) for o in r["per_instance"])),
+                         "n": len(r["per_instance"]), "n_failed": r["n_failed"]}
+        node["status"] = "evaluated"
+        if node["parent"] is None:
+            node["active"] = True
+
+    def assess(self):
+        with self.timer.phase("agents: assessment"):
+            self._assess_pending()
 
     def _assess_pending(self):
         g = self.graph
@@ -158,6 +162,10 @@ class Restart:
                        if not n.get("exhausted") and n["depth"] < self.acfg.depth][:1]
         return parents[: self.acfg.width]
 
+    def propose(self) -> bool:
+        with self.timer.phase("agents: analysis and revision"):
+            return self._propose_round()
+
     def _propose_round(self) -> bool:
         g = self.graph
         g.data["round"] += 1
@@ -183,10 +191,64 @@ class Restart:
                 g.save()
                 proposed = True
                 continue
-            node = self._add_candidate(child_src, parent["index"], proposal["revision"], proposal["hypothesis"],
-                                       proposal["edits"], proposal.get("predicted_effect", ""))
-            self.log(f"  c{node['index']:02d} <- c{parent['index']:02d} + {proposal['revision']} "
-                     f"({node['review']['reason']})")
+            self._add_candidate(child_src, parent["index"], proposal["revision"], proposal["hypothesis"],
+                                proposal["edits"], proposal.get("predicted_effect", ""))
             proposed = True
         g.save()
         return proposed
+
+
+def _name(r: int, node: dict) -> str:
+    return f"r{r}c{node['index']:02d}"
+
+
+def review_round(restarts: list[Restart], log=print) -> None:
+    """Review every restart's new candidates: static checks, then one batch of smoke rollouts."""
+    todo = {_name(k, n): (r, n) for k, r in enumerate(restarts) for n in r.unreviewed()}
+    if not todo:
+        return
+    with restarts[0].timer.phase("review (static + smoke rollouts)"):
+        verdicts = review_all({k: r.source_path(n) for k, (r, n) in todo.items()}, restarts[0].eval_cfg,
+                              seeds={k: r.eval_cfg.rollout.seed for k, (r, n) in todo.items()})
+    for k, (r, n) in todo.items():
+        r.set_review(n, *verdicts[k])
+    for r in restarts:
+        r.graph.save()
+
+
+def score_round(restarts: list[Restart], log=print) -> None:
+    """Score every restart's pending candidates on the adaptation split in ONE batch, each with its
+    restart's seed and reasoner."""
+    from adahvla_jax.evaluate import build_run
+    todo = {_name(k, n): (r, n) for k, r in enumerate(restarts) for n in r.pending()}
+    if not todo:
+        return
+    for r, n in todo.values():  # a step interrupted mid-batch is redone from scratch
+        shutil.rmtree(r.adapt_dir(n), ignore_errors=True)
+    first = restarts[0]
+    cfg = replace(first.eval_cfg, split="adapt", rollout=replace(first.eval_cfg.rollout, repeats=first.acfg.repeats))
+    labels = ", ".join(f"c{n['index']:02d}" if len(restarts) == 1 else k for k, (r, n) in todo.items())
+    log(f"  scoring {labels} on the adaptation split in one batch")
+    with first.timer.phase("scoring rollouts (adaptation split)"):
+        res = build_run(cfg, reasoner=first.agents.reasoner).score(
+            {k: r.source_path(n) for k, (r, n) in todo.items()}, {k: r.adapt_dir(n) for k, (r, n) in todo.items()},
+            label=f"adapt split: {len(todo)} candidates", seeds={k: r.eval_cfg.rollout.seed for k, (r, n) in todo.items()},
+            reasoners={k: r.agents.reasoner for k, (r, n) in todo.items()})
+    for k, (r, n) in todo.items():
+        r.record_scores(n, res[k])
+    for r in restarts:
+        r.graph.save()
+
+
+def run_restarts(restarts: list[Restart], log=print) -> list[dict]:
+    """Run independent restarts round by round together; returns each one's selected node."""
+    live = list(restarts)
+    while True:
+        review_round(restarts, log)
+        score_round(restarts, log)
+        for r in restarts:
+            r.assess()
+        live = [r for r in live if r.wants_more() and r.propose()]
+        if not live:
+            break
+    return [r.finish() for r in restarts]

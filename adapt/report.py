@@ -128,6 +128,19 @@ def _calls_table(out: Path) -> list[str]:
     return parts
 
 
+def _timing_table(out: Path) -> list[str]:
+    """Where the run's wall time went, by phase (timings.json)."""
+    f = out / "timings.json"
+    if not f.exists():
+        return []
+    t = json.loads(f.read_text())
+    rows = [*t["phases_s"].items(), ("other (imports, bookkeeping)", t["other_s"])]
+    return (["<h2>Time by phase</h2><table border=1 cellpadding=4><tr><th>phase</th><th>s</th><th>%</th></tr>"]
+            + [f"<tr><td>{html.escape(k)}</td><td>{v:.1f}</td><td>{100 * v / max(t['wall_s'], 1e-9):.0f}</td></tr>"
+               for k, v in rows]
+            + [f"<tr><td><b>wall</b></td><td><b>{t['wall_s']:.1f}</b></td><td>100</td></tr></table>"])
+
+
 def write_report(out: Path) -> Path:
     out = Path(out)
     f3 = fig3(out)
@@ -138,12 +151,11 @@ def write_report(out: Path) -> Path:
              f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} ± "
              f"{sel['success_rate_sd'] * 100:.1f}%</b> over {len(sel['restarts'])} restart(s).</p>",
              "<table border=1 cellpadding=4><tr><th>restart</th><th>selected</th><th>revisions</th>"
-             "<th>adapt SR</th><th>test SR</th><th>wall s</th></tr>"]
+             "<th>adapt SR</th><th>test SR</th></tr>"]
     for r in sel["restarts"]:
         parts.append(f"<tr><td>{r['restart']}</td><td>c{r['candidate']:02d}</td>"
                      f"<td>{html.escape(' + '.join(r['revision_chain']) or 'initial')}</td>"
-                     f"<td>{r['adapt_success_rate'] * 100:.1f}</td><td>{r['success_rate'] * 100:.1f}</td>"
-                     f"<td>{r['wall_seconds']}</td></tr>")
+                     f"<td>{r['adapt_success_rate'] * 100:.1f}</td><td>{r['success_rate'] * 100:.1f}</td></tr>")
     parts.append("</table>")
     rows = _ablation_rows(out)
     if rows:
@@ -154,6 +166,7 @@ def write_report(out: Path) -> Path:
                   f"<td>{k}</td><td>{e}</td><td>{c}</td><td>{v}</td></tr>" for n, f, m, s, k, e, c, v in rows]
         parts.append("</table>")
     parts += _calls_table(out)
+    parts += _timing_table(out)
     parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
     if traj.exists():
         parts.append(f"<h2>Single VLA, Initial and Adapted on the same instances</h2><img src='{traj.name}' width=900>")

@@ -30,6 +30,26 @@ def prepare_jax() -> None:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
 
 
+def compilation_cache(path: str | os.PathLike | None) -> None:
+    """JAX's persistent compilation cache in ``path`` (None or "" leaves it off): a second run of
+    the same programs (another evaluate or adapt of the same world, batch and executor) loads its
+    compiled segments instead of compiling them again. Programs that compile in under 0.5 s are not
+    worth a file."""
+    if not path:
+        return
+    import jax
+    os.makedirs(path, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+def default_cache_dir() -> str:
+    """~/.cache/adahvla-jax/xla (XDG_CACHE_HOME honoured): the CLIs' default compilation cache."""
+    root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(root, "adahvla-jax", "xla")
+
+
 # Matrix products in MJX physics. On an Ampere or Hopper GPU, JAX's default float32 dot rounds
 # its inputs to TF32 (10 mantissa bits); MJX's contact solver is not accurate enough with that.
 # A share of Go2 states then blow up in the first control step (6 % of 256 with random actions

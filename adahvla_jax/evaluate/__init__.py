@@ -43,25 +43,29 @@ class Run:
         return resolve_harness(name_or_path, self.world)
 
     def score(self, candidates: dict, outs: dict | None = None, show_progress: bool = True,
-              label: str = "") -> dict:
+              label: str = "", seeds: dict | None = None, reasoners: dict | None = None,
+              repeats: dict | None = None) -> dict:
         """Score several harness revisions ({name: path}) in ONE batch; each gets its own results
-        (and, where outs[name] is set, results.json + evidence/ there)."""
+        (and, where outs[name] is set, results.json + evidence/ there). ``seeds``, ``reasoners`` and
+        ``repeats`` ({name: ...}) override the config's for some candidates, so that candidates of
+        several adaptation restarts share a batch; a rollout does not depend on what shares it."""
         from adahvla_jax.engine import Item, run_batch
         from adahvla_jax.evidence import EvidenceLog
         from adahvla_jax.progress import bar
         from adahvla_jax.summary import summarize
         from harness.sandbox import revision_digest
 
-        cfg, outs = self.config, outs or {}
+        cfg, outs, seeds, reasoners, repeats = self.config, outs or {}, seeds or {}, reasoners or {}, repeats or {}
         by_id = {i["id"]: i for i in self.suite["instances"]}
         options = harness_options(cfg.harness.ablate)
         items, revisions, names, digests = [], {}, [], {}
         for name, path in candidates.items():
             digest = revision_digest(Path(path).read_text())
             revisions[digest], digests[name] = str(path), digest
-            for r in range(cfg.rollout.repeats):
+            for r in range(repeats.get(name, cfg.rollout.repeats)):
                 for iid in self.instance_ids():
-                    items.append(Item(f"{name}/{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options))
+                    items.append(Item(f"{name}/{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options,
+                                      seeds.get(name), reasoners.get(name)))
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
@@ -71,19 +75,22 @@ class Run:
         evidence = EvidenceLog(dirs, items) if dirs and all(dirs) else None
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
         total = min(cfg.rollout.max_decisions, self.world.max_decisions(self.suite))
-        t0 = time.perf_counter()
+        t0, timing = time.perf_counter(), {}
         with bar(total, f"{label} x {len(items)}", "boundary", show_progress) as b:
             outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
-                                 cfg.rollout, evidence, lambda R, n_active: b.update(1, active=n_active))
+                                 cfg.rollout, evidence, lambda R, n_active: b.update(1, active=n_active), timing)
         wall = time.perf_counter() - t0
+        timing["other (loop bookkeeping, summaries)"] = round(wall - sum(timing.values()), 3)
         out = {}
         for name in candidates:
             mine = [o for o, n in zip(outcomes, names) if n == name]
-            results = summarize(mine, cfg.rollout.repeats, self.world.metric_keys())
+            own = replace(cfg, rollout=replace(cfg.rollout, seed=seeds.get(name, cfg.rollout.seed),
+                                               repeats=repeats.get(name, cfg.rollout.repeats)))
+            results = summarize(mine, own.rollout.repeats, self.world.metric_keys())
             results.update({"suite": self.suite["version"], "world": self.world.name, "split": cfg.split,
                             "harness": name, "harness_path": str(candidates[name]),
-                            "harness_digest": digests[name], "wall_seconds": round(wall, 2),
-                            "batch": len(items), "config": to_json(cfg)})
+                            "harness_digest": digests[name], "wall_seconds": round(wall, 2), "timing": timing,
+                            "batch": len(items), "config": to_json(own)})
             if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
                 results["reasoner_calls"] = calls.summary()
             if outs.get(name):
