@@ -1,8 +1,11 @@
 """Parent side of the harness sandbox: one worker process per revision, batched reset/step calls.
 
-Harness revisions are untrusted generated code, so they run in ``python -m harness.worker`` children
-(see there for the in-child limits). Everything a child says is msgpack, validated field by field; a
-revision that crashes, hangs, lies or fails to load fails only its own calls, as an error Result.
+Harness revisions are untrusted generated code, so each runs in its own ``python -m harness.worker``
+child inside bubblewrap (harness.isolation; the weaker fallback where bwrap cannot start), see there
+and in the worker for the limits. Everything a child says is msgpack, validated again here field by
+field (harness.checks) with its error text redacted of the parent's secrets; a revision that crashes,
+hangs, lies or fails to load fails only its own calls, as an error Result. Workers see no output
+folder: whatever is written to disk is written by the parent.
 """
 
 from __future__ import annotations
@@ -26,12 +29,12 @@ from typing import Any, Callable, Hashable
 
 import msgpack
 
-from harness.api import MODES, PROGRESS, Observation, ReasonerError, Task
+from harness import checks
+from harness.api import Observation, ReasonerError, Task
+from harness.checks import redact, worker_error  # noqa: F401 - redact is part of this module's API
+from harness.isolation import Launch, WeakSandboxError, require_strong_sandbox, resolve, sandbox_info, sandbox_mode  # noqa: F401
 
-MAX_FRAME = 64 << 20
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
-_HANDOFF_FIELDS = {"query": str, "stop": bool, "refresh": bool, "vla_frames": int, "progress": str,
-                   "mode": str, "goal_index": int, "evidence": str, "mechanisms": list}
 Serve = Callable[[Hashable, str, dict], dict]
 
 
@@ -56,6 +59,7 @@ class _Call:
         self.call_id = 0
         self.first = self.sent = self.paused = self.pause_start = 0.0
         self.asking = 0  # asks being served right now; harness time stands still meanwhile
+        self.asks = 0  # asks made in this call
 
     def harness_s(self, now: float) -> float:
         return now - self.sent - self.paused - (now - self.pause_start if self.asking else 0.0)
@@ -65,20 +69,29 @@ class _Worker:
     def __init__(self, digest: str, path: str, source: str, pool: HarnessPool):
         self.digest, self.loaded, self.inflight = digest, False, {}
         self.load_deadline = time.monotonic() + pool.timeout + 10.0  # + interpreter start-up
-        self.tmp = tempfile.mkdtemp(prefix="harness_")
-        env = {"PATH": os.environ.get("PATH", os.defpath), "PYTHONPATH": str(PROJECT_ROOT),
-               "LANG": "C.UTF-8", "HOME": self.tmp, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0"}
+        self.max_frame = pool.max_state_bytes + checks.FRAME_SLACK
+        self.tmp = tempfile.mkdtemp(prefix="harness_")  # the log's folder, never visible to the worker
+        args = ["--memory-mb", str(pool.memory_mb), "--concurrency", str(pool.concurrency),
+                "--cpu-s", str(pool.cpu_s), "--log-bytes", str(pool.log_bytes)]
         self.log = open(os.path.join(self.tmp, "stderr.log"), "w+b")
+        launch = None
         try:
-            self.proc = subprocess.Popen(
-                [pool.python, "-m", "harness.worker", "--memory-mb", str(pool.memory_mb),
-                 "--concurrency", str(pool.concurrency)],
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log, cwd=self.tmp, env=env,
-                start_new_session=True, close_fds=True)
+            if pool.sandbox == "bwrap":
+                launch = Launch(args)  # bwrap sets the worker's whole environment itself
+                argv, env, fds = launch.argv, {"PATH": os.defpath}, launch.fds
+            else:
+                argv, fds = [pool.python, "-m", "harness.worker", *args], ()
+                env = {"PATH": os.environ.get("PATH", os.defpath), "PYTHONPATH": str(PROJECT_ROOT), "LANG": "C.UTF-8",
+                       "HOME": self.tmp, "PYTHONDONTWRITEBYTECODE": "1", "PYTHONHASHSEED": "0"}
+            self.proc = subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self.log,
+                                         cwd=self.tmp, env=env, start_new_session=True, close_fds=True, pass_fds=fds)
         except BaseException:
             self.log.close()
             shutil.rmtree(self.tmp, ignore_errors=True)
             raise
+        finally:
+            if launch is not None:
+                launch.close_fds()
         self._out: queue.Queue = queue.Queue()
         self._events = pool._events
         # A writer thread so a child that stops reading can block only itself, never the event loop.
@@ -103,7 +116,7 @@ class _Worker:
         try:
             while len(head := f.read(4)) == 4:
                 n = int.from_bytes(head, "big")
-                if n > MAX_FRAME:
+                if n > self.max_frame:
                     return self._events.put(("bad", self, f"frame of {n} bytes", time.monotonic()))
                 body = f.read(n)
                 if len(body) < n:
@@ -112,7 +125,7 @@ class _Worker:
                     msg = msgpack.unpackb(body, raw=False, strict_map_key=False)
                 except Exception as e:
                     return self._events.put(("bad", self, f"undecodable frame ({e})", time.monotonic()))
-                self._events.put(("msg", self, msg, time.monotonic()))
+                self._events.put(("msg", self, (msg, n), time.monotonic()))
         except (OSError, ValueError):
             pass
         self._events.put(("eof", self, None, time.monotonic()))
@@ -133,7 +146,7 @@ class _Worker:
         self.log.seek(0, os.SEEK_END)
         self.log.seek(max(0, self.log.tell() - 400))
         tail = self.log.read().decode("utf-8", "replace").strip().splitlines()[-3:]
-        return f"worker crashed: {what}" + (" | " + " | ".join(tail) if tail else "")
+        return worker_error(f"worker crashed: {what}" + (" | " + " | ".join(tail) if tail else ""))
 
     def kill(self) -> None:
         self._out.put(None)
@@ -150,24 +163,25 @@ class _Worker:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def _check_handoff_record(h: Any) -> str | None:
-    if not isinstance(h, dict) or set(h) != set(_HANDOFF_FIELDS):
-        return "handoff record has the wrong fields"
-    for name, typ in _HANDOFF_FIELDS.items():
-        if not isinstance(h[name], typ) or (typ is int and isinstance(h[name], bool)):
-            return f"handoff.{name} has type {type(h[name]).__name__}"
-    if not all(isinstance(m, str) for m in h["mechanisms"]) or h["progress"] not in PROGRESS \
-            or h["mode"] not in MODES or not 1 <= h["vla_frames"] <= 8 or h["goal_index"] < 0:
-        return "handoff record has out-of-range values"
-    return None
-
-
 class HarnessPool:
+    """Workers for the given revisions (digest -> file), started on first use, one per revision.
+
+    ``sandbox``: "auto" (bwrap where it starts, else the weak fallback with one warning line),
+    "bwrap" (raise WeakSandboxError where it cannot start) or "weak"; ``self.sandbox`` is what it got.
+    ``cpu_s`` caps each worker's CPU time over its life, ``log_bytes`` its log, ``max_state_bytes``
+    one instance's pickled state.
+    """
+
     def __init__(self, revisions: dict[str, str | Path], *, decision_timeout_s: float = 10.0,
-                 memory_mb: int = 2048, concurrency: int = 1, python: str = sys.executable):
+                 memory_mb: int = 2048, concurrency: int = 1, python: str = sys.executable,
+                 sandbox: str = "auto", cpu_s: int = 600, log_bytes: int = 8 << 20,
+                 max_state_bytes: int = checks.MAX_STATE_BYTES):
+        self.sandbox = resolve(sandbox)
         self.revisions = {d: str(p) for d, p in revisions.items()}
         self.timeout, self.memory_mb = float(decision_timeout_s), int(memory_mb)
         self.concurrency, self.python = max(1, int(concurrency)), python
+        self.cpu_s, self.log_bytes, self.max_state_bytes = int(cpu_s), int(log_bytes), int(max_state_bytes)
+        self._secrets = checks.secret_values()
         self._workers: dict[str, _Worker] = {}
         self._load_errors: dict[str, str] = {}  # deterministic failures: never retried
         self._events: queue.Queue = queue.Queue()
@@ -245,7 +259,7 @@ class HarnessPool:
             while w.loaded and pending and len(w.inflight) < self.concurrency:
                 c = pending.popleft()
                 self._next_id += 1
-                c.call_id, c.sent, c.paused, c.asking = self._next_id, time.monotonic(), 0.0, 0
+                c.call_id, c.sent, c.paused, c.asking, c.asks = self._next_id, time.monotonic(), 0.0, 0, 0
                 c.first = c.first or c.sent
                 w.inflight[c.call_id] = c
                 w.send({"type": c.kind, "call_id": c.call_id, "instance_key": c.key, "digest": digest, **c.body})
@@ -293,6 +307,8 @@ class HarnessPool:
             return self._crash(w, w.exit_reason())
         if what == "bad":
             return self._crash(w, f"worker protocol error: {data}")
+        if what == "msg":
+            data, n = data
         if what == "served":
             c, msg = data
             if w.inflight.get(c.call_id) is c:
@@ -306,16 +322,19 @@ class HarnessPool:
             if data["ok"]:
                 w.loaded = True
             else:
-                self._load_errors[w.digest] = f"load failed: {str(data.get('error'))[:4000]}"
+                self._load_errors[w.digest] = worker_error(f"load failed: {data.get('error')}")
                 self._fail_digest(w.digest, self._load_errors[w.digest])
             return
         c = w.inflight.get(data.get("call_id")) if kind in ("ask", "result") else None
         if c is None:
-            return self._crash(w, f"worker protocol error: unexpected message {str(data)[:200]}")
+            return self._crash(w, worker_error(f"worker protocol error: unexpected message {str(data)[:200]}"))
         if kind == "ask":
-            if not isinstance(data.get("ask_id"), int) or not isinstance(data.get("kind"), str) \
-                    or not isinstance(data.get("payload"), dict):
-                return self._crash(w, "worker protocol error: malformed ask")
+            c.asks += 1
+            bad = checks.check_ask(data) or (f"ask of {n} bytes; the limit is {checks.MAX_ASK_BYTES}"
+                                             if n > checks.MAX_ASK_BYTES else None) \
+                or (f"more than {checks.MAX_ASKS} asks in one call" if c.asks > checks.MAX_ASKS else None)
+            if bad:
+                return self._crash(w, f"worker protocol error: {bad} ({c.label})")
             if not c.asking:
                 c.pause_start = t
             c.asking += 1
@@ -323,14 +342,15 @@ class HarnessPool:
             return
         del w.inflight[c.call_id]
         if data.get("ok") is True:
-            bad = _check_handoff_record(data.get("handoff")) if c.kind == "step" else None
-            if not isinstance(data.get("state"), bytes):
-                bad = "state is not bytes"
+            bad = checks.check_result(data, c.kind, self.max_state_bytes)
             if bad is None:
-                return self._finish(c, True, data.get("handoff"), data["state"])
+                h = data.get("handoff")
+                if h is not None and self._secrets:  # none can reach a worker; this keeps one out of results anyway
+                    h.update(query=redact(h["query"], self._secrets), evidence=redact(h["evidence"], self._secrets))
+                return self._finish(c, True, h, data["state"])
             return self._finish(c, False, error=f"invalid result from worker: {bad}")
-        if data.get("ok") is False and isinstance(data.get("error"), str):
-            return self._finish(c, False, error=data["error"][:4000])
+        if data.get("ok") is False and type(data.get("error")) is str and set(data) == {"type", "call_id", "ok", "error"}:
+            return self._finish(c, False, error=worker_error(data["error"]))
         self._finish(c, False, error="invalid result from worker")
 
     def _serve_one(self, serve: Serve, w: _Worker, c: _Call, ask_id: int, kind: str, payload: dict) -> None:

@@ -1,10 +1,13 @@
 """Sandboxed child process that runs one harness revision: ``python -m harness.worker``.
 
-The parent (harness.sandbox) starts it in a fresh temp dir with a stripped environment. Frames on
-stdin/stdout are a 4-byte big-endian length plus a payload: parent -> child is pickle (the child
-trusts its parent), child -> parent is msgpack only, so the parent never unpickles anything a harness
-could have shaped. Isolation here is defence in depth (rlimits, no network namespace, an audit hook);
-the parent's time limit and process boundary are what actually contain a bad revision.
+The parent (harness.sandbox) starts it inside bubblewrap (harness.isolation: ``--sandboxed``), or, where
+bwrap cannot start, in a fresh temp dir with a stripped environment. Frames on stdin/stdout are a
+4-byte big-endian length plus a payload: parent -> child is pickle (the child trusts its parent),
+child -> parent is msgpack only, so the parent never unpickles anything a harness could have shaped,
+and re-checks every field (harness.checks). Before any harness code loads, the worker drops to its
+unprivileged uid (``--drop-uid``, when bwrap ran as root), makes sure it holds no capability, and sets
+rlimits on processes, CPU time, file size, address space and open files; the audit hook is a last,
+bypassable line. What contains a revision is the sandbox and the parent's time limit.
 """
 
 from __future__ import annotations
@@ -166,12 +169,33 @@ def _limit(which: int, value: int) -> None:
         pass
 
 
+def _drop_privileges(uid: int | None) -> None:
+    """Become ``uid`` (if given) and verify that no capability is left; exit 70 if one is."""
+    if uid is not None:
+        os.setgroups([])
+        os.setresgid(uid, uid, uid)
+        os.setresuid(uid, uid, uid)  # clears the permitted and effective sets: bwrap kept only SETUID/SETGID
+    with open("/proc/self/status") as f:
+        caps = {k: int(v, 16) for k, v in (line.split(":", 1) for line in f) if k in ("CapPrm", "CapEff", "CapAmb")}
+    if any(caps.values()) or os.geteuid() == 0 or (uid is not None and os.getuid() != uid):
+        print(f"sandbox: privileges remain after the drop (uid {os.getuid()}, {caps})", file=sys.stderr)
+        os._exit(70)
+
+
 def main() -> None:
     global _proto_out
     parser = argparse.ArgumentParser()
     parser.add_argument("--memory-mb", type=int, default=int(os.environ.get("HARNESS_MEMORY_MB", "2048")))
     parser.add_argument("--concurrency", type=int, default=1)
+    parser.add_argument("--cpu-s", type=int, default=600, help="CPU seconds for the worker's whole life")
+    parser.add_argument("--log-bytes", type=int, default=8 << 20, help="largest file it may write (its log)")
+    parser.add_argument("--sandboxed", action="store_true", help="inside bwrap: namespaces are already there")
+    parser.add_argument("--drop-uid", type=int, default=None)
+    parser.add_argument("--probe", action="store_true", help="check the sandbox, print 'sandboxed', exit")
     args = parser.parse_args()
+    if args.sandboxed:
+        _drop_privileges(args.drop_uid)
+        os.environ.pop("PWD", None)  # bwrap's, after --chdir; the environment is otherwise the weak mode's
 
     # Keep BLAS from reserving per-core arenas before RLIMIT_AS; then restore the stripped env.
     blas = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -181,6 +205,9 @@ def main() -> None:
     import harness.api  # noqa: F401
     for k in blas:
         os.environ.pop(k, None)
+    if args.probe:
+        print("sandboxed" if args.sandboxed else "weak", flush=True)
+        os._exit(0)
 
     proto_in = os.fdopen(os.dup(0), "rb")
     _proto_out = os.fdopen(os.dup(1), "wb")
@@ -191,10 +218,18 @@ def main() -> None:
     sys.stdout = sys.stderr
 
     import resource
-    _drop_network()
+    import signal
+    if not args.sandboxed:
+        _drop_network()
     _limit(resource.RLIMIT_AS, args.memory_mb << 20)
     _limit(resource.RLIMIT_NOFILE, 64)
     _limit(resource.RLIMIT_CORE, 0)
+    _limit(resource.RLIMIT_FSIZE, args.log_bytes)
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the cap fails (EFBIG) instead of killing
+    _limit(resource.RLIMIT_CPU, args.cpu_s)
+    if args.sandboxed:  # the uid (or user namespace) is this worker's alone, so the count is its own
+        # Threads count too: the pool's, the main loop's and a few for the harness's own use.
+        _limit(resource.RLIMIT_NPROC, args.concurrency + 16)
     pool = ThreadPoolExecutor(max_workers=max(1, args.concurrency))
     sys.addaudithook(_audit)
 
