@@ -42,6 +42,8 @@ def build_parser():
     ap.add_argument("--model", default="")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY")
     ap.add_argument("--max-tokens-total", type=int, default=2_000_000, help="spend cap for --agents llm")
+    ap.add_argument("--allow-weak-sandbox", action="store_true",
+                    help="let --agents llm run its unreviewed harness code where the bwrap sandbox cannot start")
     ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
     ap.add_argument("--harness", default="initial", help="candidate 0")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
@@ -184,6 +186,13 @@ def main(argv=None) -> int:
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else
                     (None if v == "None" else v))
+    if args.agents == "llm":
+        from harness.sandbox import WeakSandboxError, require_strong_sandbox
+        try:
+            require_strong_sandbox(args.allow_weak_sandbox)
+        except WeakSandboxError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
     try:

@@ -70,6 +70,7 @@ class _Worker:
         self.digest, self.loaded, self.inflight = digest, False, {}
         self.load_deadline = time.monotonic() + pool.timeout + 10.0  # + interpreter start-up
         self.max_frame = pool.max_state_bytes + checks.FRAME_SLACK
+        self.sandboxed = pool.sandbox == "bwrap"
         self.tmp = tempfile.mkdtemp(prefix="harness_")  # the log's folder, never visible to the worker
         args = ["--memory-mb", str(pool.memory_mb), "--concurrency", str(pool.concurrency),
                 "--cpu-s", str(pool.cpu_s), "--log-bytes", str(pool.log_bytes)]
@@ -136,6 +137,8 @@ class _Worker:
         except subprocess.TimeoutExpired:
             self.kill()
             return "worker closed its output and was killed"
+        if self.sandboxed and rc > 128:  # bwrap exits 128 + n for a command killed by signal n
+            rc = 128 - rc
         if rc < 0:
             try:
                 what = f"killed by signal {signal.Signals(-rc).name}"

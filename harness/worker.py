@@ -159,12 +159,12 @@ def _drop_network() -> None:
         del sys.modules[name]
 
 
-def _limit(which: int, value: int) -> None:
+def _limit(which: int, value: int, grace: int = 0) -> None:
     import resource
     try:
         soft, hard = resource.getrlimit(which)
         value = value if hard == resource.RLIM_INFINITY else min(value, hard)
-        resource.setrlimit(which, (value, value))
+        resource.setrlimit(which, (value, value + grace if hard == resource.RLIM_INFINITY else min(value + grace, hard)))
     except (ValueError, OSError):
         pass
 
@@ -226,7 +226,7 @@ def main() -> None:
     _limit(resource.RLIMIT_CORE, 0)
     _limit(resource.RLIMIT_FSIZE, args.log_bytes)
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the cap fails (EFBIG) instead of killing
-    _limit(resource.RLIMIT_CPU, args.cpu_s)
+    _limit(resource.RLIMIT_CPU, args.cpu_s, grace=1)  # SIGXCPU names the cause; SIGKILL a second later
     if args.sandboxed:  # the uid (or user namespace) is this worker's alone, so the count is its own
         # Threads count too: the pool's, the main loop's and a few for the harness's own use.
         _limit(resource.RLIMIT_NPROC, args.concurrency + 16)
