@@ -30,6 +30,7 @@ class RolloutConfig:
     max_seconds: float = 180.0
     decision_timeout_s: float = 10.0
     harness_memory_mb: int = 2048
+    sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 
 @dataclass
@@ -126,7 +127,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
         outcomes[b].status, outcomes[b].reason = status, reason
 
     pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
-                       memory_mb=config.harness_memory_mb)
+                       memory_mb=config.harness_memory_mb, sandbox=config.sandbox)
     try:
         res = pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
                                                    suite["version"], dict(it.options))) for it in items], serve)
