@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import re
 import subprocess
 import sys
@@ -91,7 +92,8 @@ def evaluation(mode: str, repeats: int, out: Path) -> dict:
                                 "--no-progress", "--out", {str(out)!r}]))
     """)
     t = time.perf_counter()
-    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    env = {**os.environ, "MENAGERIE_ROOT": os.environ.get("MENAGERIE_ROOT", str(ROOT.parent / "shared" / "menagerie"))}
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t
     doc = json.loads((out / "results.json").read_text()) if (out / "results.json").exists() else {}
     return {"mode": mode, "wall_s": round(wall, 1), "rc": r.returncode, "n_rollouts": doc.get("n_rollouts"),
@@ -143,14 +145,18 @@ def main(argv=None) -> int:
            "round_trip_overhead": {str(b): median(trips["bwrap"][b]) / median(trips["weak"][b]) - 1
                                    for b in args.batches}}
     if evals:
+        ok = all(e["rc"] == 0 for e in evals)
         doc["evaluation"] = {"suite": "navila-lh", "split": "test", "repeats": args.repeats, "runs": evals,
-                             "overhead": evals[0]["wall_s"] / evals[1]["wall_s"] - 1 if evals[1]["wall_s"] else None}
+                             "overhead": evals[0]["wall_s"] / evals[1]["wall_s"] - 1 if ok else None}
     args.out.mkdir(parents=True, exist_ok=True)
     cpu = re.sub(r"[^a-z0-9]+", "-", doc["device"]["cpu_model"].lower()).strip("-")
     dest = args.out / f"{cpu}_sandbox.json"
     dest.write_text(json.dumps(doc, indent=1))
     print(json.dumps({k: doc[k] for k in ("startup_overhead_s", "round_trip_overhead", "host_load")}, indent=1))
     print(f"wrote {dest}")
+    if evals and doc["evaluation"]["overhead"] is None:
+        print(f"error: an evaluation failed: {[e['stderr_tail'] for e in evals if e['rc']]}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -172,12 +172,12 @@ class HarnessPool:
     ``sandbox``: "auto" (bwrap where it starts, else the weak fallback with one warning line),
     "bwrap" (raise WeakSandboxError where it cannot start) or "weak"; ``self.sandbox`` is what it got.
     ``cpu_s`` caps each worker's CPU time over its life, ``log_bytes`` its log, ``max_state_bytes``
-    one instance's pickled state.
+    one instance's pickled state; ``python`` is the weak mode's interpreter (bwrap runs the base one).
     """
 
     def __init__(self, revisions: dict[str, str | Path], *, decision_timeout_s: float = 10.0,
                  memory_mb: int = 2048, concurrency: int = 1, python: str = sys.executable,
-                 sandbox: str = "auto", cpu_s: int = 600, log_bytes: int = 8 << 20,
+                 sandbox: str = "auto", cpu_s: int = 3600, log_bytes: int = 8 << 20,
                  max_state_bytes: int = checks.MAX_STATE_BYTES):
         self.sandbox = resolve(sandbox)
         self.revisions = {d: str(p) for d, p in revisions.items()}

@@ -187,7 +187,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--memory-mb", type=int, default=int(os.environ.get("HARNESS_MEMORY_MB", "2048")))
     parser.add_argument("--concurrency", type=int, default=1)
-    parser.add_argument("--cpu-s", type=int, default=600, help="CPU seconds for the worker's whole life")
+    parser.add_argument("--cpu-s", type=int, default=3600, help="CPU seconds for the worker's whole life")
     parser.add_argument("--log-bytes", type=int, default=8 << 20, help="largest file it may write (its log)")
     parser.add_argument("--sandboxed", action="store_true", help="inside bwrap: namespaces are already there")
     parser.add_argument("--drop-uid", type=int, default=None)

@@ -356,7 +356,9 @@ def test_sees_no_host_file_and_writes_only_its_tmp(tmp_path, honest, alone):
              "root": sorted(os.listdir("/")),
              "site": sorted(os.listdir("/sandbox/site")) + sorted(os.listdir("/sandbox/site/harness")),
              "fds": {fd: attempt(lambda: escape(fd)) for fd in os.listdir("/proc/self/fd")},
-             "procs": [p for p in os.listdir("/proc") if p.isdigit()]}
+             "procs": [p for p in os.listdir("/proc") if p.isdigit()],
+             "site_packages": os.listdir(__import__("sysconfig").get_paths()["purelib"]),
+             "imports": [attempt(lambda: __import__(m)) for m in ("jax", "mujoco", "adahvla_jax", "envs_mjx")]}
         return done(state, r)
     """)
     with pool_for(honest, atk) as pool:
@@ -370,6 +372,7 @@ def test_sees_no_host_file_and_writes_only_its_tmp(tmp_path, honest, alone):
         or r["site"] == ["harness", "msgpack", "numpy", "__init__.py", "api.py", "worker.py"]
     assert all(not v.startswith("ok:") for v in r["fds"].values()), r["fds"]
     assert len(r["procs"]) <= 3  # bwrap's init, the worker and the listing itself at most
+    assert r["site_packages"] == [] and all(v.startswith("ModuleNotFoundError") for v in r["imports"]), r["imports"]
     assert_honest(res, alone)
 
 
