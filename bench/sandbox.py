@@ -1,14 +1,14 @@
 """What the bwrap sandbox costs a harness worker: start-up and per-decision round trip, bwrap vs weak.
 
     python -m bench.sandbox                        # bench/results/<cpu>_sandbox.json
-    python -m bench.sandbox --eval --repeats 3     # also a navila-lh test evaluation in each mode
+    python -m bench.sandbox --eval --repeats 3     # also navila-lh test evaluations in each mode
 
 Start-up is a fresh HarnessPool to the first reset result of the shipped initial navigation harness
 (interpreter, numpy, the sandbox, loading the revision). A round trip is one ``step`` of a batch
 through the pool with one reasoner ask per instance (the initial harness's pattern), served by a
 trivial ``serve``; the two modes are measured interleaved, so host load hits both alike. ``--eval``
-runs ``adahvla_jax.evaluate`` on the test split once per mode (RolloutConfig.sandbox) and reports
-the wall times.
+runs ``adahvla_jax.evaluate`` on the test split (120 rollouts at 3 repeats) ``--eval-rounds`` times per
+mode, ABBA, every pool held to the mode, and reports the wall times.
 """
 
 from __future__ import annotations
@@ -108,6 +108,7 @@ def main(argv=None) -> int:
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 16])
     ap.add_argument("--eval", action="store_true", help="also a navila-lh test evaluation per mode")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--eval-rounds", type=int, default=2, help="evaluations per mode, in ABBA order")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     args = ap.parse_args(argv)
     from harness.sandbox import revision_digest, sandbox_info
@@ -132,9 +133,10 @@ def main(argv=None) -> int:
             for m in modes:
                 trips.setdefault(m, {})[b] = round_trips(m, revisions, digest, b, args.steps)
         evals = []
-        if args.eval:
-            for m in modes:
-                evals.append(evaluation(m, args.repeats, Path(tmp) / f"eval_{m}"))
+        if args.eval:  # ABBA order: neither mode always runs first (warm caches, drifting load)
+            for i in range(args.eval_rounds):
+                for m in (modes if i % 2 == 0 else modes[::-1]):
+                    evals.append(evaluation(m, args.repeats, Path(tmp) / f"eval_{m}_{i}"))
     doc = {"what": "harness worker start-up and per-decision round trip, bwrap sandbox vs weak isolation",
            "sandbox": info, "device": device_info(), "host_load": load.read(),
            "startup_s": {m: {"median": median(v), "min": min(v), "all": [round(x, 4) for x in v]}
@@ -146,8 +148,10 @@ def main(argv=None) -> int:
                                    for b in args.batches}}
     if evals:
         ok = all(e["rc"] == 0 for e in evals)
+        wall = {m: [e["wall_s"] for e in evals if e["mode"] == m] for m in modes}
         doc["evaluation"] = {"suite": "navila-lh", "split": "test", "repeats": args.repeats, "runs": evals,
-                             "overhead": evals[0]["wall_s"] / evals[1]["wall_s"] - 1 if ok else None}
+                             "median_wall_s": {m: median(v) for m, v in wall.items()},
+                             "overhead": median(wall["bwrap"]) / median(wall["weak"]) - 1 if ok else None}
     args.out.mkdir(parents=True, exist_ok=True)
     cpu = re.sub(r"[^a-z0-9]+", "-", doc["device"]["cpu_model"].lower()).strip("-")
     dest = args.out / f"{cpu}_sandbox.json"

@@ -246,7 +246,8 @@ def sandbox_info() -> dict:
     if why:
         info["reason"] = why
     else:
-        info.update(seccomp=seccomp_program() is not None, uid="per-worker" if os.geteuid() == 0 else "65534 in a user namespace",
+        info.update(seccomp=seccomp_program() is not None,
+                    uid="per-worker" if os.geteuid() == 0 else "65534 in a user namespace",
                     namespaces=["pid", "net", "ipc", "uts", "mount"] + ([] if os.geteuid() == 0 else ["user"]))
     return info
 

@@ -32,9 +32,12 @@ import msgpack
 from harness import checks
 from harness.api import Observation, ReasonerError, Task
 from harness.checks import redact, worker_error  # noqa: F401 - redact is part of this module's API
-from harness.isolation import Launch, WeakSandboxError, require_strong_sandbox, resolve, sandbox_info, sandbox_mode  # noqa: F401
+from harness.isolation import (Launch, WeakSandboxError, require_strong_sandbox, resolve,  # noqa: F401
+                               sandbox_info, sandbox_mode)
 
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
+__all__ = ["HarnessPool", "Result", "WeakSandboxError", "redact", "require_strong_sandbox", "revision_digest",
+           "sandbox_info", "sandbox_mode"]
 Serve = Callable[[Hashable, str, dict], dict]
 
 
@@ -352,7 +355,8 @@ class HarnessPool:
                     h.update(query=redact(h["query"], self._secrets), evidence=redact(h["evidence"], self._secrets))
                 return self._finish(c, True, h, data["state"])
             return self._finish(c, False, error=f"invalid result from worker: {bad}")
-        if data.get("ok") is False and type(data.get("error")) is str and set(data) == {"type", "call_id", "ok", "error"}:
+        if data.get("ok") is False and type(data.get("error")) is str \
+                and set(data) == {"type", "call_id", "ok", "error"}:
             return self._finish(c, False, error=worker_error(data["error"]))
         self._finish(c, False, error="invalid result from worker")
 

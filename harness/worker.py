@@ -176,7 +176,8 @@ def _drop_privileges(uid: int | None) -> None:
         os.setresgid(uid, uid, uid)
         os.setresuid(uid, uid, uid)  # clears the permitted and effective sets: bwrap kept only SETUID/SETGID
     with open("/proc/self/status") as f:
-        caps = {k: int(v, 16) for k, v in (line.split(":", 1) for line in f) if k in ("CapPrm", "CapEff", "CapAmb")}
+        caps = {k: int(v, 16) for k, v in (line.split(":", 1) for line in f)
+                if k in ("CapPrm", "CapEff", "CapAmb")}
     if any(caps.values()) or os.geteuid() == 0 or (uid is not None and os.getuid() != uid):
         print(f"sandbox: privileges remain after the drop (uid {os.getuid()}, {caps})", file=sys.stderr)
         os._exit(70)
