@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--camera", type=parse_camera, default=(0, 0),
                     help="camera resolution WxH (default: the world's, 40x30 navigation, 64x48 table top)")
     ap.add_argument("--decision-timeout", type=float, default=10.0, help="harness seconds per decision")
+    ap.add_argument("--sandbox", choices=("auto", "bwrap", "weak"), default="auto",
+                    help="harness worker isolation: bwrap where it can start (auto), bwrap or fail, or the "
+                         "weaker in-process limits (README: Write a harness revision)")
     ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
     ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
     ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
@@ -122,7 +125,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
                               reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,
                               reasoner_timeout=args.reasoner_timeout, reasoner_retries=args.reasoner_retries),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
-                              max_decisions=args.max_decisions),
+                              max_decisions=args.max_decisions, sandbox=args.sandbox),
         split=args.split, limit=args.limit, process=process, processes=processes)
 
 

@@ -50,6 +50,7 @@ class RolloutConfig:
     max_seconds: float = 180.0
     decision_timeout_s: float = 10.0
     harness_memory_mb: int = 2048
+    sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 
 @dataclass(frozen=True)

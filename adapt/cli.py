@@ -48,6 +48,8 @@ def build_parser():
     ap.add_argument("--llm-retries", type=int, default=2, help="further agent attempts after a failed one "
                     "(none after HTTP 400/401/403/404)")
     ap.add_argument("--llm-max-tokens", type=int, default=4096, help="max_tokens of one agent reply")
+    ap.add_argument("--allow-weak-sandbox", action="store_true",
+                    help="let --agents llm run its unreviewed harness code where the bwrap sandbox cannot start")
     ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
     ap.add_argument("--harness", default="initial", help="candidate 0")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
@@ -220,6 +222,13 @@ def main(argv=None) -> int:
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else
                     (None if v == "None" else v))
+    if args.agents == "llm":
+        from harness.sandbox import WeakSandboxError, require_strong_sandbox
+        try:
+            require_strong_sandbox(args.allow_weak_sandbox)
+        except WeakSandboxError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
     from envs_mjx.jax_setup import compilation_cache, prepare_jax
     prepare_jax()
     compilation_cache(args.jax_cache)

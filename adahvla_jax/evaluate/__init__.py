@@ -53,6 +53,7 @@ class Run:
         from adahvla_jax.evidence import EvidenceLog
         from adahvla_jax.progress import bar
         from adahvla_jax.summary import summarize
+        from harness.isolation import sandbox_info
         from harness.sandbox import revision_digest
 
         cfg, outs, seeds, reasoners, repeats = self.config, outs or {}, seeds or {}, reasoners or {}, repeats or {}
@@ -80,6 +81,7 @@ class Run:
             outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
                                  cfg.rollout, evidence, lambda R, n_active: b.update(1, active=n_active), timing)
         wall = time.perf_counter() - t0
+        sandbox = sandbox_info() if cfg.rollout.sandbox == "auto" else {"mode": cfg.rollout.sandbox}
         timing["other (loop bookkeeping, summaries)"] = round(wall - sum(timing.values()), 3)
         out = {}
         for name in candidates:
@@ -91,6 +93,7 @@ class Run:
                             "harness": name, "harness_path": str(candidates[name]),
                             "harness_digest": digests[name], "wall_seconds": round(wall, 2), "timing": timing,
                             "batch": len(items), "config": to_json(own)})
+            results["sandbox"] = sandbox
             if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
                 results["reasoner_calls"] = calls.summary()
             if outs.get(name):

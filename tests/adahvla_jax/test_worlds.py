@@ -52,7 +52,7 @@ def test_adapt_runs_on_a_registered_world_end_to_end(tmp_path):
     assert top["suite"] == "fake-lh" and 0.0 <= top["success_rate"] <= 1.0
     graph = json.loads((out / "restart_0" / "graph.json").read_text())
     assert graph["done"] and len(graph["nodes"]) >= 2 and (out / "report.html").exists()
-    assert "test: selected" in p.stderr  # every phase shows progress, the test-split scoring too
+    assert "test split:" in p.stderr and "adapt split:" in p.stderr  # every phase shows progress, the test-split scoring too
 
 
 SUITE_TEST = re.compile(r"""(startswith|==|!=|\bin\b)\s*\(?["'](navila|arena)-lh""")
