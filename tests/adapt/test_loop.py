@@ -214,3 +214,22 @@ def test_analysis_tells_a_skipped_stage_from_an_undone_one_and_proposes_their_fi
     aimed = [r.name for r in CATALOGUE if r.signature == "stage_skipped"]
     also = [r.name for r in CATALOGUE if "stage_skipped" in r.also]
     assert aimed == ["arm-progress-confirm-twice"] and "arm-completion-checks-earlier-stages" in also
+
+
+@pytest.mark.slow
+def test_lockstep_restarts_select_what_one_after_another_did(tmp_path):
+    """Batching every restart's round (and the test split) changes nothing: the same graphs and
+    every number of selected.json as the code that ran restarts one after another (golden file)."""
+    golden = json.loads((ROOT / "tests" / "data" / "adapt_navila_golden.json").read_text())
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", *golden["command"].split()[2:], "--out", str(out)]
+    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=1200)
+    top = json.loads((out / "selected.json").read_text())
+    for r in top["restarts"]:
+        for k in ("wall_seconds", "source", "agent_calls"):
+            r.pop(k, None)
+    assert top == golden["selected"]
+    for k, want in enumerate(golden["graphs"]):
+        g = json.loads((out / f"restart_{k}" / "graph.json").read_text())
+        assert [[n["index"], n["parent"], n["revision"], n["digest"], n["status"], n["adapt"] and n["adapt"]["success_rate"],
+                 n["assessment"] and n["assessment"]["verdict"]] for n in g["nodes"]] == want
