@@ -12,7 +12,6 @@ from collections import Counter
 from pathlib import Path
 
 from adahvla_jax.evidence import read
-from adapt.catalogue import CATALOGUE
 
 
 def rollout_events(doc: dict) -> tuple[list[dict], str]:
@@ -55,8 +54,9 @@ def rollout_events(doc: dict) -> tuple[list[dict], str]:
     return events, "generic"
 
 
-def analyse(evidence_dir: Path | str, tried: set[str] = frozenset(), memory=None) -> dict:
-    """Analysis of one candidate's adaptation rollouts."""
+def observe(evidence_dir: Path | str) -> dict:
+    """What one candidate's adaptation rollouts show: events and a failure signature per rollout,
+    signature counts, and the request ids that point at each signature."""
     per_rollout, counts, refs = [], Counter(), {}
     for f in sorted(Path(evidence_dir).glob("*.msgpack")):
         doc = read(f)
@@ -67,6 +67,15 @@ def analyse(evidence_dir: Path | str, tried: set[str] = frozenset(), memory=None
             key_events = [e["R"] for e in events if "progress" in e["event"] or "complete" in e["event"]]
             refs.setdefault(sig, []).append({"rollout": doc["key"], "request_ids": key_events[-3:]})
     dominant = counts.most_common(1)[0][0] if counts else ""
+    return {"signature": dominant, "signature_counts": dict(counts), "refs": refs, "rollouts": per_rollout}
+
+
+def analyse(evidence_dir: Path | str, tried: set[str] = frozenset(), memory=None) -> dict:
+    """Analysis of one candidate's adaptation rollouts, with hypotheses from the catalogue."""
+    from adapt.catalogue import CATALOGUE
+    seen_ = observe(evidence_dir)
+    dominant, counts, refs, per_rollout = (seen_["signature"], Counter(seen_["signature_counts"]), seen_["refs"],
+                                           seen_["rollouts"])
     hypotheses = []
     for sig, n in counts.most_common():
         for rev in CATALOGUE:

@@ -40,7 +40,9 @@ def build_parser():
     ap.add_argument("--test-repeats", type=positive_int, default=3, help="held-out repeats for the selected harness")
     ap.add_argument("--report-test-repeats", type=int, default=1,
                     help="held-out repeats for every other candidate (the report's SR-per-candidate plot)")
-    ap.add_argument("--agents", choices=("offline", "llm"), default="offline")
+    ap.add_argument("--agents", choices=("offline", "offline-catalogue", "random", "hill", "llm"), default="offline",
+                    help="offline: ranked search of the edit space generated from the harness; offline-catalogue: "
+                         "the hand-written catalogue; random, hill: baselines over the same space")
     ap.add_argument("--base-url", default="")
     ap.add_argument("--model", default="")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY")
@@ -162,9 +164,9 @@ def _baseline_paths(out: Path, base, first: dict) -> None:
 
 
 def _agents(args, acfg, reasoner, calls_path=None):
-    if args.agents == "offline":
-        from adapt.agents import OfflineAgents
-        return OfflineAgents(acfg, reasoner)
+    if args.agents != "llm":
+        from adapt.search_agents import offline_agents
+        return offline_agents(args.agents, acfg, reasoner, seed=getattr(reasoner, "seed", args.seed))
     from adapt.llm_agents import LLMAgents
     if not args.base_url or not args.model:
         raise ValueError("--agents llm needs --base-url and --model")

@@ -147,6 +147,8 @@ class Restart:
 
     def _parents(self) -> list[dict]:
         g = self.graph
+        if hasattr(self.agents, "parents"):  # a baseline search picks its own (adapt.baselines)
+            return self.agents.parents(g, self.acfg)
         if not self.acfg.graph:  # flat history: always extend the latest evaluated candidate
             latest = [n for n in g.evaluated()][-1:]
             return [n for n in latest if not n.get("exhausted")] or \

@@ -15,10 +15,11 @@ import pytest
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import make_reasoner
 from adahvla_jax.worlds import get_world, load_suite
-from adapt.agents import OfflineAgents
 from adapt.catalogue import BY_NAME
+from adapt.edit_space import space
 from adapt.loop import AdaptConfig, Restart
 from adapt.memory import AdaptationMemory
+from adapt.search_agents import RankedAgents
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,7 +30,7 @@ def _cfgs(budget=3):
     return acfg, ecfg
 
 
-class Spy(OfflineAgents):
+class Spy(RankedAgents):
     def __init__(self, *a):
         super().__init__(*a)
         self.seen = []
@@ -56,7 +57,8 @@ def test_offline_loop_builds_a_graph_and_never_shows_test_results(tmp_path):
     g = json.loads((tmp_path / "r0" / "graph.json").read_text())
     assert 2 <= len(g["nodes"]) <= 3 and g["done"] and g["selected"] == best["index"]
     child = g["nodes"][1]
-    assert child["parent"] == 0 and child["revision"] in BY_NAME and child["review"]["eligible"]
+    initial = get_world("fake").harnesses["initial"].read_text()
+    assert child["parent"] == 0 and child["revision"] in {e.name for e in space(initial)} and child["review"]["eligible"]
     assert child["hypothesis"]["indicator"] and child["hypothesis"]["falsifier"] and child["predicted_effect"]
     a = child["assessment"]
     assert a["verdict"] in ("supported", "falsified", "untested") and a["n"] == len(load_suite("fake-lh")["splits"]["adapt"])

@@ -1,0 +1,92 @@
+"""From evidence to an order over the generated revision space (adapt.edit_space).
+
+The analysis (adapt.analysis.observe) gives each failed rollout a signature; each signature
+implicates harness mechanisms, each with the direction the failure points to (a plan that moved on
+before its goal was reached: progress should act *less* readily). These are hypotheses, one per
+(signature, mechanism), weighted by how many rollouts they would explain. An edit scores by the
+hypotheses on the mechanisms it touches: + when its direction agrees, - when it opposes, a little
+when its direction cannot be told from the code. Ties go to smaller changes, then to the space's
+own order, so the ranking is deterministic.
+"""
+
+from __future__ import annotations
+
+# signature -> ((mechanism, direction, why), ...): the first is the primary explanation
+IMPLICATES = {
+    "premature_completion": (
+        ("completion", "more", "the episode was declared complete short of the goal: the completion "
+                               "check accepted too readily"),
+        ("progress", "less", "the plan reached its last goal before the robot did")),
+    "stage_skipped": (
+        ("progress", "less", "a stage counted as done that never held: the plan advanced too readily"),
+        ("completion", "more", "the completion check did not look at the skipped stage")),
+    "stage_undone": (
+        ("completion", "more", "an earlier stage was undone and the completion check did not notice"),
+        ("recovery", "more", "nothing went back to the undone stage")),
+    "lost_after_advance": (
+        ("progress", "less", "after an advance the new target was never found: the advance came too early"),
+        ("recovery", "more", "recovery did not bring the target back into view")),
+    "recover_thrash": (
+        ("recovery", "less", "recovery started again and again without getting closer"),
+        ("context", "changed", "execution and recovery alternate on what the VLA is shown")),
+    "generic": (
+        ("recovery", "more", "the episode ran out of time without a specific pattern: it gave up or never corrected"),
+        ("progress", "more", "goals that were reached were not taken as reached"),
+        ("context", "changed", "the reasoner or the VLA judged from the wrong frames")),
+}
+_OPPOSITE = {"more": "less", "less": "more"}
+
+
+def hypotheses(observed: dict, memory=None, merged: bool = False) -> list[dict]:
+    """Mechanism hypotheses from observed failures, strongest first.
+
+    ``merged`` (the --merge-evidence-hypotheses ablation): observations and explanations in one
+    list, so hypotheses lose their request-id evidence and their weights, and come in the order
+    their signatures were first seen."""
+    counts, refs = observed["signature_counts"], observed.get("refs", {})
+    first = []
+    for r in observed["rollouts"]:
+        if r["signature"] and r["signature"] not in first:
+            first.append(r["signature"])
+    out = []
+    for sig in first:
+        for k, (mech, direction, why) in enumerate(IMPLICATES.get(sig, ())):
+            weight = counts[sig] * (1.0 if k == 0 else 0.5)
+            out.append({"signature": sig, "mechanism": mech, "direction": direction, "hypothesis": why,
+                        "evidence": [] if merged else refs.get(sig, [])[:5], "rollouts": counts[sig],
+                        "weight": 1.0 if merged else weight, "secondary": k > 0})
+    if not merged:
+        out.sort(key=lambda h: -h["weight"])
+    return out
+
+
+def score(edit, hyps: list[dict], memory=None) -> float:
+    s = 0.0
+    for mech, direction in edit.direction:
+        for h in hyps:
+            if h["mechanism"] != mech:
+                continue
+            if direction == h["direction"] and direction != "changed":
+                m = 1.0
+            elif direction == _OPPOSITE.get(h["direction"]):
+                m = -1.0
+            else:
+                m = 0.25
+            s += h["weight"] * m
+    s /= len(edit.direction)
+    if memory is not None:
+        s += sum(memory.support(edit.name, h["signature"]) for h in hyps[:1])
+    return s
+
+
+def rank(edits: list, hyps: list[dict], tried=frozenset(), memory=None) -> list[tuple[float, object]]:
+    """Untested edits, best first: (score, edit)."""
+    scored = [(score(e, hyps, memory), e.step, k, e) for k, e in enumerate(edits) if e.name not in tried]
+    scored.sort(key=lambda t: (-t[0], t[1], t[2]))
+    return [(s, e) for s, _, _, e in scored]
+
+
+def best_hypothesis(edit, hyps: list[dict]) -> dict | None:
+    """The hypothesis an edit is chosen for: the heaviest one on a mechanism it touches."""
+    mechs = {m for m, _ in edit.direction}
+    return next((h for h in hyps if h["mechanism"] in mechs), None)
