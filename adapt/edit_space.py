@@ -353,12 +353,18 @@ def _probe_edits(h: _Harness, par: Param, new, tag: str) -> list:
     return out
 
 
-def _direction(par: Param, new) -> str:
+def direction_of(par: Param, old, new) -> str:
+    """Whether changing the parameter from old to new makes its mechanism act more, less, or
+    (where the code does not tell) differently."""
     if isinstance(par.value, bool):
         up = (1 if new else -1) * par.sense
     else:
-        up = (1 if new > par.value else -1) * par.sense
+        up = (1 if new > old else -1 if new < old else 0) * par.sense
     return "more" if up > 0 else "less" if up < 0 else "changed"
+
+
+def _direction(par: Param, new) -> str:
+    return direction_of(par, par.value, new)
 
 
 def _effect(par: Param, new, direction: str) -> str:
@@ -376,6 +382,11 @@ def _merge(apply_order: list) -> tuple:
     for group in apply_order:
         out.extend(group)
     return tuple(out)
+
+
+def parameters(source: str) -> dict:
+    """name -> Param: every exposed parameter with its mechanism, edited or not."""
+    return {p.name: p for p in _Harness(source).params()}
 
 
 def space(source: str, pairs: bool = True) -> list[Edit]:

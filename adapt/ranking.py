@@ -7,9 +7,16 @@ before its goal was reached: progress should act *less* readily). These are hypo
 hypotheses on the mechanisms it touches: + when its direction agrees, - when it opposes, a little
 when its direction cannot be told from the code. Ties go to smaller changes, then to the space's
 own order, so the ranking is deterministic.
+
+Measured outcomes feed back: every child this restart already assessed (its adaptation-memory
+record) moves the score of its mechanism and direction: up when supported, down when falsified,
+and down a little when it never acted on a gated instance (nothing there for it to fix).
 """
 
 from __future__ import annotations
+
+import ast
+import re
 
 # signature -> ((mechanism, direction, why), ...): the first is the primary explanation
 IMPLICATES = {
@@ -60,8 +67,33 @@ def hypotheses(observed: dict, memory=None, merged: bool = False) -> list[dict]:
     return out
 
 
-def score(edit, hyps: list[dict], memory=None) -> float:
-    s = 0.0
+_CHANGE = re.compile(r"^\s*(\w+)\s*:\s*[\w.]+\s*=\s*([^#\s]+).*\(was ([^)]*)\)\s*$")
+_VERDICT = {"supported": 1.0, "falsified": -1.0, "untested": -0.5}
+
+
+def lessons(records: list[dict], params: dict) -> dict:
+    """(mechanism, direction) -> summed verdicts of assessed children, read from their recorded
+    edits: the parameter lines they changed; ``params`` is name -> edit_space.Param."""
+    from adapt.edit_space import direction_of
+    out = {}
+    for r in records:
+        for _, new in r.get("change") or []:
+            for line in new.splitlines():
+                m = _CHANGE.match(line)
+                if not m or m.group(1) not in params:
+                    continue
+                try:
+                    value, old = ast.literal_eval(m.group(2)), ast.literal_eval(m.group(3))
+                except (ValueError, SyntaxError):
+                    continue
+                par = params[m.group(1)]
+                key = (par.mechanism, direction_of(par, old, value))
+                out[key] = out.get(key, 0.0) + _VERDICT.get(r.get("verdict"), 0.0)
+    return out
+
+
+def score(edit, hyps: list[dict], memory=None, learned: dict | None = None) -> float:
+    s = sum((learned or {}).get(md, 0.0) for md in edit.direction)
     for mech, direction in edit.direction:
         for h in hyps:
             if h["mechanism"] != mech:
@@ -79,9 +111,9 @@ def score(edit, hyps: list[dict], memory=None) -> float:
     return s
 
 
-def rank(edits: list, hyps: list[dict], tried=frozenset(), memory=None) -> list[tuple[float, object]]:
+def rank(edits: list, hyps: list[dict], tried=frozenset(), memory=None, learned=None) -> list[tuple[float, object]]:
     """Untested edits, best first: (score, edit)."""
-    scored = [(score(e, hyps, memory), e.step, k, e) for k, e in enumerate(edits) if e.name not in tried]
+    scored = [(score(e, hyps, memory, learned), e.step, k, e) for k, e in enumerate(edits) if e.name not in tried]
     scored.sort(key=lambda t: (-t[0], t[1], t[2]))
     return [(s, e) for s, _, _, e in scored]
 

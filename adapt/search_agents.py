@@ -16,8 +16,10 @@ from __future__ import annotations
 
 from adapt.analysis import observe
 from adapt.assess import verdict
-from adapt.edit_space import space
-from adapt.ranking import best_hypothesis, hypotheses, rank
+from pathlib import Path
+
+from adapt.edit_space import parameters, space
+from adapt.ranking import best_hypothesis, hypotheses, lessons, rank
 
 OFFLINE_AGENTS = ("offline", "offline-catalogue", "random", "hill")
 
@@ -56,7 +58,11 @@ class RankedAgents:
         obs = observe(evidence_dir)
         self._memory = memory
         hyps = [] if self.acfg.single_agent else hypotheses(obs, memory, merged=self.acfg.merge_evidence_hypotheses)
-        return {**obs, "hypotheses": hyps, "tried": sorted(tried)}
+        # this restart's assessed children (their evidence lies beside this candidate's)
+        run = Path(evidence_dir).resolve().parents[1]
+        mine = [r for r in (memory.records if memory is not None else [])
+                if r.get("evidence") and Path(r["evidence"]).resolve().is_relative_to(run)]
+        return {**obs, "hypotheses": hyps, "tried": sorted(tried), "assessed": mine}
 
     def revise(self, source: str, analysis: dict, parent: dict):
         if not analysis["signature_counts"]:
@@ -67,7 +73,8 @@ class RankedAgents:
         if self.acfg.single_agent:  # one agent, no separate analysis: the space in its own order
             pool = [(0.0, e) for e in edits if e.name not in tried]
         else:
-            pool = rank(edits, analysis["hypotheses"], tried, self._memory)
+            learned = lessons(analysis["assessed"], parameters(source))
+            pool = rank(edits, analysis["hypotheses"], tried, self._memory, learned)
         if not pool:
             self.last_abstain = "every edit of this candidate's space was tried"
             return None

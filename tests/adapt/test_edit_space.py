@@ -23,7 +23,6 @@ def test_at_least_50_distinct_edits_that_apply_and_compile(name):
     digests = set()
     for e in edits:
         assert e.edits and e.tag and e.mechanism and e.predicted_effect
-        assert all(src.count(old) >= 0 for old, _ in e.edits)
         child = apply_edits(src, e.edits)  # raises unless every old text occurs exactly once, in turn
         compile(child, name, "exec")
         assert e.tag in child, f"{e.name}: nothing logs its tag"
