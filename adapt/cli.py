@@ -107,7 +107,7 @@ def run(args) -> dict:
         seed = args.seed + k
         rcfg = replace(ecfg, rollout=replace(ecfg.rollout, seed=seed))
         rdir = out / f"restart_{k}"
-        agents = _agents(args, acfg, make_reasoner(rcfg, base.world, seed=seed), rdir / "calls.jsonl")
+        agents = _agents(args, acfg, make_reasoner(rcfg, base.world, seed=seed), rdir / "calls.jsonl", seed)
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
         restarts.append(Restart(rdir, acfg, rcfg, initial, agents, memory,
                                 log=(lambda msg, k=k: print(f"[r{k}] {msg.strip()}" if args.restarts > 1 else msg,
@@ -198,10 +198,10 @@ def _baseline_paths(out: Path, base, first: dict) -> None:
     load(base.world.compare_plot)(out, run.suite, run.instance_ids(), runs)
 
 
-def _agents(args, acfg, reasoner, calls_path=None):
+def _agents(args, acfg, reasoner, calls_path=None, seed: int | None = None):
     if args.agents != "llm":
         from adapt.search_agents import offline_agents
-        return offline_agents(args.agents, acfg, reasoner, seed=getattr(reasoner, "seed", args.seed))
+        return offline_agents(args.agents, acfg, reasoner, seed=args.seed if seed is None else seed)
     from adapt.llm_agents import LLMAgents
     if not args.base_url or not args.model:
         raise ValueError("--agents llm needs --base-url and --model")
