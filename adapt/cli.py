@@ -149,8 +149,6 @@ def _score_test(restarts, bests, args, base) -> None:
     SR per candidate, --report-test-repeats). All with the evaluation's own seed and reasoner (as
     the Single VLA and Initial Harness are tested), so the restarts' figures differ only by the
     harness each selected; a source shared by several candidates is rolled out once."""
-    import shutil
-
     from adahvla_jax.evaluate import build_run
     wanted = []  # (folder, source path, repeats)
     for r, best in zip(restarts, bests):
@@ -158,22 +156,45 @@ def _score_test(restarts, bests, args, base) -> None:
         if args.report_test_repeats > 0:
             wanted += [(r.rdir / "test" / f"all_c{n['index']:02d}", r.source_path(n), args.report_test_repeats)
                        for n in r.graph.evaluated()]
-    todo = {}  # (digest, repeats) -> [folders]
+    todo = {}  # digest -> [(folder, source, repeats)]: one rollout set per source, at its most repeats
     for folder, src, reps in wanted:
         if not (folder / "results.json").exists():
-            todo.setdefault((_digest_of(src), reps), []).append((folder, src))
+            todo.setdefault(_digest_of(src), []).append((folder, src, reps))
     if not todo:
         return
-    names = {f"t{i:02d}": key for i, key in enumerate(todo)}
+    for group in todo.values():
+        group.sort(key=lambda x: -x[2])
+    names = {f"t{i:02d}": d for i, d in enumerate(todo)}
     cfg = replace(base.config, split="test", rollout=replace(base.config.rollout, seed=args.seed))
-    build_run(cfg).score({n: todo[key][0][1] for n, key in names.items()}, {n: todo[key][0][0] for n, key in names.items()},
+    build_run(cfg).score({n: todo[d][0][1] for n, d in names.items()}, {n: todo[d][0][0] for n, d in names.items()},
                          label=f"test split: {len(names)} distinct candidates",
-                         repeats={n: key[1] for n, key in names.items()})
-    for key, folders in todo.items():
-        first = folders[0][0]
-        for folder, _ in folders[1:]:  # the same source and seeds: the same rollouts
-            shutil.rmtree(folder, ignore_errors=True)
-            shutil.copytree(first, folder)
+                         repeats={n: todo[d][0][2] for n, d in names.items()})
+    for group in todo.values():
+        (first, _, most), rest = group[0], group[1:]
+        for folder, _, reps in rest:  # the same source and seeds: the same rollouts, repeat for repeat
+            _subset(first, folder, reps, most)
+
+
+def _subset(src: Path, dst: Path, repeats: int, most: int) -> None:
+    """dst's results: the first ``repeats`` repeats of src's rollouts (and their evidence)."""
+    import re
+    import shutil
+
+    from adahvla_jax.engine import Outcome
+    from adahvla_jax.summary import summarize
+    from adahvla_jax.worlds import get_world
+    shutil.rmtree(dst, ignore_errors=True)
+    (dst / "evidence").mkdir(parents=True)
+    res = json.loads((src / "results.json").read_text())
+    if repeats < most:
+        outcomes = [Outcome(**o) for o in res["per_instance"] if o["repeat"] < repeats]
+        res = {**res, **summarize(outcomes, repeats, get_world(res["world"]).metric_keys())}
+        res["config"]["rollout"]["repeats"] = repeats
+    for f in (src / "evidence").glob("*.msgpack"):
+        m = re.search(r"_r(\d+)\.msgpack$", f.name)
+        if m and int(m.group(1)) < repeats:
+            shutil.copy2(f, dst / "evidence" / f.name)
+    atomic_write(dst / "results.json", json.dumps(res, indent=1))
 
 
 def _digest_of(path: Path) -> str:
