@@ -52,7 +52,9 @@ def build_parser():
     ap.add_argument("--llm-max-tokens", type=int, default=4096, help="max_tokens of one agent reply")
     ap.add_argument("--allow-weak-sandbox", action="store_true",
                     help="let --agents llm run its unreviewed harness code where the bwrap sandbox cannot start")
-    ap.add_argument("--memory", type=Path, default=None, help="adaptation memory folder shared across runs")
+    ap.add_argument("--memory", type=Path, default=None,
+                    help="adaptation memory folder shared across runs and restarts (default: each restart "
+                         "keeps its own, so restarts are independent)")
     ap.add_argument("--harness", default="initial", help="candidate 0")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
                     "suite's: navila-procedural, arena-procedural-high)")
@@ -98,7 +100,7 @@ def run(args) -> dict:
     atomic_write(out / "config.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v
                                                           for k, v in vars(args).items()},
                                                  "adapt": asdict(acfg), "eval": to_json(ecfg)}, indent=1))
-    memory = AdaptationMemory(args.memory or out / "memory")
+    shared = AdaptationMemory(args.memory) if args.memory else None
     with timer.phase("start-up (world, suite, executor)"):
         base = build_run(ecfg)  # resolves the world, suite, executor: bad input fails here, before any rollout
     initial = base.harness(args.harness)
@@ -109,7 +111,7 @@ def run(args) -> dict:
         rdir = out / f"restart_{k}"
         agents = _agents(args, acfg, make_reasoner(rcfg, base.world, seed=seed), rdir / "calls.jsonl", seed)
         print(f"restart {k} (seed {seed}): {rdir}", flush=True)
-        restarts.append(Restart(rdir, acfg, rcfg, initial, agents, memory,
+        restarts.append(Restart(rdir, acfg, rcfg, initial, agents, shared or AdaptationMemory(rdir / "memory"),
                                 log=(lambda msg, k=k: print(f"[r{k}] {msg.strip()}" if args.restarts > 1 else msg,
                                                             flush=True)), timer=timer))
     bests = run_restarts(restarts, lambda msg: print(msg, flush=True))

@@ -131,7 +131,8 @@ class Restart:
             g.support(n["revision"], v)
             # extend on a targeted improvement or a newly exposed failure, never past a regression
             n["active"] = (v == "supported" or cmp["newly_exposed_failure"]) and not cmp["regressions"]
-            self.memory.add({"task": self.eval_cfg.env.suite, "signature": n["hypothesis"]["signature"],
+            self.memory.add({"id": str(self.adapt_dir(n).resolve()), "task": self.eval_cfg.env.suite,
+                             "signature": n["hypothesis"]["signature"],
                              "revision": n["revision"], "hypothesis": n["hypothesis"]["hypothesis"],
                              "change": n["edits"], "verdict": v, "targeted_effect": cmp["targeted_effect"],
                              "overall_effect": cmp["overall_effect"],

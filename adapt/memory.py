@@ -22,6 +22,10 @@ class AdaptationMemory:
                     self.records.append(json.loads(line))
 
     def add(self, record: dict) -> None:
+        """Append a lesson; one with the id of a recorded one (a step redone after --resume) is not
+        recorded twice."""
+        if record.get("id") and any(r.get("id") == record["id"] for r in self.records):
+            return
         self.records.append(record)
         if self.path:
             self.path.parent.mkdir(parents=True, exist_ok=True)
