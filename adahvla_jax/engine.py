@@ -278,8 +278,18 @@ def padding(backend: str, B: int) -> int:
     multiples of 64, the shipped executors (procedural and the tiny VLA head) give every instance
     bit for bit the same rollout at any batch size (checked at 64 to 256 on the CI CPU), so a
     rollout does not depend on what else shares its batch. The padding costs only executor
-    arithmetic (about 7 % of the Go2 engine's speed at B=16): the C engine never steps it."""
-    return (-B) % 64 if backend == "mujoco" else 0
+    arithmetic (about 7 % of the Go2 engine's speed at B=16): the C engine never steps it.
+
+    On an accelerator the MJX batch is rounded up to a power of two (at least 16) instead: every
+    batch size is a program of its own (10-30 s to compile), and adaptation scores batches of
+    every size; with buckets a handful of programs serve a whole run, and the persistent
+    compilation cache serves the next run. The GPU runs the idle rows in parallel with the rest.
+    MJX on a CPU is not padded (it pays for every row)."""
+    if backend == "mujoco":
+        return (-B) % 64
+    if jax.default_backend() == "cpu":
+        return 0
+    return max(16, 1 << (B - 1).bit_length()) - B
 
 
 def hash_seed(instance_id: str, repeat: int) -> int:
