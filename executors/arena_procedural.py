@@ -13,7 +13,11 @@ when it last saw them.
 
 Its limits are deliberate (what makes coordination matter); ``LEVELS`` sets them per strength:
 
-1. Follows at most ``max_clauses`` clauses of an instruction, then stops as if done.
+1. Follows at most ``max_clauses`` clauses of an instruction, then stops as if done; except on an
+   instance where (probability ``p_all_clauses``, drawn once per instance from its PRNG key at
+   ``init``) it carries the whole instruction, every clause in order (up to MAX_OPS skills), as a
+   strong VLA would: high 0.5, mid 0.25, low 0.1, in the order of the levels' other strengths.
+   ``p_all_clauses=0`` is the old behaviour exactly; grasp misses still grow with the clauses.
 2. Grasps miss: with chance ``grasp_miss`` (+ ``grasp_miss_per_clause`` for each further clause in
    its query: long instructions make it worse) it aims ``miss_offset`` off the object; the physics
    decides what happens then. After a failed grasp it stops; it never retries on its own.
@@ -58,13 +62,15 @@ class ArenaConfig:
     search_steps: int = 40  # control steps waiting for an unseen target (2 s)
     width: int = 32
     height: int = 24
+    p_all_clauses: float = 0.5  # per instance: follows every clause, not only max_clauses
 
 
 LEVELS = {
-    "high": ArenaConfig("high", 2, 0.03, 0.05, 0.006),
-    "mid": ArenaConfig("mid", 1, 0.08, 0.08, 0.010),
-    "low": ArenaConfig("low", 1, 0.18, 0.10, 0.016),
+    "high": ArenaConfig("high", 2, 0.03, 0.05, 0.006, p_all_clauses=0.5),
+    "mid": ArenaConfig("mid", 1, 0.08, 0.08, 0.010, p_all_clauses=0.25),
+    "low": ArenaConfig("low", 1, 0.18, 0.10, 0.016, p_all_clauses=0.1),
 }
+ALL_CLAUSES_STREAM = 0x0A  # fold_in tag of the per-instance draw of `all_clauses`
 
 
 @struct.dataclass
@@ -81,6 +87,7 @@ class ArenaState:
     top: jnp.ndarray  # [B, N_CODES] highest point's z
     axis: jnp.ndarray  # [B, N_CODES] angle of the points' principal axis in the table plane
     key: jnp.ndarray  # [B, 2]
+    all_clauses: jnp.ndarray  # [B] bool: this instance follows every clause (drawn at init)
 
 
 def _half_height_table() -> np.ndarray:
@@ -129,10 +136,13 @@ class ArenaProcedural:
 
     # ---- host side --------------------------------------------------------------------------
     def encode(self, text: str) -> dict[str, np.ndarray]:
-        """ops [MAX_OPS, 3] (skill, code, place kind), n_ops, clauses (in the whole text)."""
+        """ops [MAX_OPS, 3] (skill, code, place kind) of every clause it understands, n_ops (those of
+        the first max_clauses clauses), n_all (all of them), clauses (in the whole text)."""
         clauses = language.parse(text)
-        ops = []
-        for c in clauses[: self.config.max_clauses]:
+        ops, n_ops = [], None
+        for k, c in enumerate(clauses):
+            if k == self.config.max_clauses:
+                n_ops = len(ops)
             if c.kind == "open":
                 ops.append((SK["open_drawer"], C.SEG_HANDLE, PLACE_DRAWER))
             elif c.kind == "close":
@@ -142,19 +152,26 @@ class ArenaProcedural:
                 ops.append((SK["place"], *_place_code(c.place)))
             else:
                 break  # it does not understand the rest
+        if n_ops is None:  # it stopped understanding before max_clauses
+            n_ops = len(ops)
         arr = np.zeros((MAX_OPS, 3), np.int32)
         ops = ops[:MAX_OPS]
         if ops:
             arr[: len(ops)] = ops
-        return {"ops": arr, "n_ops": np.int32(len(ops)), "clauses": np.int32(len(clauses))}
+        return {"ops": arr, "n_ops": np.int32(min(n_ops, MAX_OPS)), "n_all": np.int32(len(ops)),
+                "clauses": np.int32(len(clauses))}
 
     def init(self, batch: int, seed) -> ArenaState:
         keys = seed if getattr(seed, "ndim", 0) == 2 else jax.random.split(jax.random.PRNGKey(seed), batch)
         z = jnp.zeros(batch, jnp.int32)
         f = jnp.zeros(batch, bool)
+        keys = jnp.asarray(keys)
+        # its own stream (fold_in), so the per-step draws from `key` are those of p_all_clauses=0
+        u = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, ALL_CLAUSES_STREAM)))(keys)
         state = ArenaState(skills.skill_init(batch), z, f, jnp.ones(batch, bool), f, z, jnp.zeros((batch, 3)),
                           jnp.zeros((batch, N_CODES), bool), jnp.zeros((batch, N_CODES, 3)),
-                          jnp.zeros((batch, N_CODES)), jnp.zeros((batch, N_CODES)), jnp.asarray(keys))
+                          jnp.zeros((batch, N_CODES)), jnp.zeros((batch, N_CODES)), keys,
+                          u < self.config.p_all_clauses)
         # one buffer per field: the MJX segment donates its state, and a buffer may be donated once
         return jax.tree_util.tree_map(lambda a: jnp.array(a, dtype=a.dtype, copy=True), state)
 
@@ -241,7 +258,8 @@ class ArenaProcedural:
         key, draws = jax.vmap(_draws)(s.key)
         ee_pos, ee_rot = arm.ee_pose(frames.proprio)
         width = arm.finger_width(frames.proprio)
-        running = ~s.stopped & (s.op < query["n_ops"])
+        n_ops = jnp.where(s.all_clauses, query["n_all"], query["n_ops"])
+        running = ~s.stopped & (s.op < n_ops)
         op = jnp.take_along_axis(query["ops"], jnp.clip(s.op, 0, MAX_OPS - 1)[:, None, None], axis=1)[:, 0]
         target, visible, yaw = self._target(s, op, query, ee_pos, draws)
         start = running & ~s.started & visible
@@ -263,9 +281,9 @@ class ArenaProcedural:
         started = s.started | start
         next_op = running & started & done & ~failed
         op_idx = jnp.where(next_op, s.op + 1, s.op)
-        finished = running & (op_idx >= query["n_ops"])
+        finished = running & (op_idx >= n_ops)
         fail = (running & started & failed) | lost
-        stopped = s.stopped | finished | fail | (s.op >= query["n_ops"])
+        stopped = s.stopped | finished | fail | (s.op >= n_ops)
         return (s.replace(skill=sk, op=op_idx, started=started & ~next_op, stopped=stopped,
                           failed=s.failed | fail, wait=wait, target=target, key=key), action, feats, driving,
                 scripted)

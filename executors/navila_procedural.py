@@ -11,7 +11,17 @@ Its limits are deliberate; they are what makes coordination matter (each has a t
    turning gets it there and it stops.
 2. Worse on long multi-stage instructions: given several clauses it heads for whichever mentioned
    target is nearest in view, ignoring their order.
-3. Stops when any landmark it was told of is near, whether or not it is the one that matters.
+3. Stops when any landmark it was told of is near, whether or not it is the one that matters, and
+   stops for good once it has passed a doorway it was told of.
+
+Limits 2 and 3 are a probability, not a certainty: on each instance, with probability
+``p_ordered`` (drawn once per instance from its PRNG key at ``init``) it carries a long instruction
+as a strong VLA would. It then attends to one clause at a time in the instruction's order, and at
+an intermediate clause's landmark (near) or doorway (passed) it moves on to the next clause instead
+of stopping; only the last clause's target stops it. Limits 1, 4 and 5 hold either way. With one
+clause per query (a harness that plans) the two behaviours are the same. ``p_ordered=0`` is the
+old behaviour exactly; 0.5 by default: half the instances get a VLA that follows the whole
+instruction, the other half one that fails on it in the ways above.
 4. Loses a target that leaves its view: it keeps no map, and once the target is out of its attended
    frames it searches by turning toward the clause's hint (default: left), not toward where the
    target went.
@@ -38,6 +48,7 @@ MAX_CLAUSES = 6
 N_CODES = 16 * len(C.CLASSES)  # (class, colour) bins of the semantic code
 VERBS = ("none", "go_through", "walk_to", "stop_by", "find", "unknown")
 TURNS = ("", "left", "right", "around")
+ORDER_STREAM = 0x0D  # fold_in tag of the per-instance draw of `ordered`
 
 
 @dataclass(frozen=True)
@@ -50,6 +61,7 @@ class NavilaConfig:
     deadband_deg: float = 12.0  # turn only when the target is further off-centre than this
     door_commit_dist: float = 0.9  # once the doorway mat is this near and ahead, walk through
     door_forward_moves: int = 2  # forward 75 cm moves that carry it through a doorway
+    p_ordered: float = 0.5  # per instance: follows the clauses in order (limits 2 and 3 lifted)
 
 
 @struct.dataclass
@@ -67,6 +79,8 @@ class NavilaState:
     door_moves: jnp.ndarray  # forward moves left of a committed doorway passage
     door_done: jnp.ndarray
     key: jnp.ndarray
+    ordered: jnp.ndarray  # [B] bool: this instance follows its clauses in order (drawn at init)
+    clause: jnp.ndarray  # [B] int32: with ordered, the clause it is on (first target clause >= it)
 
 
 def _stop_distance_table() -> np.ndarray:
@@ -104,10 +118,13 @@ class NavilaProcedural:
         K = self.config.buffer
         z = lambda *s, d=jnp.float32: jnp.zeros((batch, *s), d)  # noqa: E731
         keys = jax.random.split(jax.random.PRNGKey(seed), batch) if np.ndim(seed) == 0 else seed
+        # its own stream (fold_in), so the per-tick draws from `key` are those of p_ordered=0
+        u = jax.vmap(lambda k: jax.random.uniform(jax.random.fold_in(k, ORDER_STREAM)))(jnp.asarray(keys))
         return NavilaState(count=z(K, N_CODES), bearing=z(K, N_CODES), near=z(K, N_CODES) + C.CAMERA_RANGE,
                            ahead=z(K), length=z(d=jnp.int32), action=z(d=jnp.int32),
                            remaining=z(d=jnp.int32), stopped=z(d=bool), door_moves=z(d=jnp.int32),
-                           door_done=z(d=bool), key=keys)
+                           door_done=z(d=bool), key=keys, ordered=u < self.config.p_ordered,
+                           clause=z(d=jnp.int32))
 
     # ---- pure JAX ----------------------------------------------------------------------------
     def features(self, frames: B.Frames):
@@ -143,16 +160,29 @@ class NavilaProcedural:
             door_moves=jnp.where(reset, 0, state.door_moves), door_done=state.door_done & ~reset)
         decide = (state.remaining <= 0) & ~state.stopped
         key, k_noise, k_pick = jax.vmap(lambda k: jax.random.split(k, 3))(state.key).transpose(1, 0, 2)
-        new_action, door_moves, door_done = jax.vmap(self._choose)(
+        clause = jnp.where(context.new_query, 0, state.clause)
+        choose = lambda cl, dm, dd: jax.vmap(self._choose)(  # noqa: E731
             state.count, state.bearing, state.near, state.ahead, state.length, context.n_frames,
-            query["verb"], query["code"], query["turn"], state.door_moves, state.door_done, k_noise, k_pick)
+            _one_clause(query["verb"], query["code"], cl, state.ordered), query["code"], query["turn"],
+            dm, dd, k_noise, k_pick)
+        new_action, door_moves, door_done = choose(clause, state.door_moves, state.door_done)
+        # ordered: a stop at an intermediate clause's target is that clause done; go on to the next
+        current = _current(query["verb"], query["code"], clause)
+        move_on = state.ordered & (new_action == B.STOP) & (current < _last(query["verb"], query["code"]))
+        clause = jnp.where(move_on, current + 1, clause)
+        cleared = door_done & ~move_on
+        on_action, on_moves, on_done = choose(clause, jnp.where(move_on, 0, door_moves), cleared)
+        new_action = jnp.where(move_on, on_action, new_action)
+        door_moves = jnp.where(move_on, on_moves, door_moves)
+        door_done = jnp.where(move_on, on_done, door_done)
         action = jnp.where(decide, new_action, jnp.where(state.stopped, B.STOP, state.action))
         remaining = jnp.where(decide, jnp.asarray(B.DURATION_TICKS)[action], state.remaining) - 1
         state = state.replace(
             action=action, remaining=remaining, key=key,
             stopped=state.stopped | (decide & (new_action == B.STOP)),
             door_moves=jnp.where(decide, door_moves, state.door_moves),
-            door_done=jnp.where(decide, door_done, state.door_done))
+            door_done=jnp.where(decide, door_done, state.door_done),
+            clause=jnp.where(decide, clause, jnp.where(context.new_query, 0, state.clause)))
         return state, action
 
     def _choose(self, count, bearing, near, ahead, length, n_frames, verb, code, turn,
@@ -203,3 +233,26 @@ class NavilaProcedural:
         random_turn = jnp.asarray([B.LEFT15, B.RIGHT15, B.LEFT30, B.RIGHT30])[jax.random.randint(k_pick, (), 0, 4)]
         action = jnp.where(noisy & (action != B.STOP) & ~passing & ~commit, random_turn, action)
         return action, door_moves, door_done_new
+
+
+def _is_target(verb, code):
+    return (verb > 0) & (verb < VERBS.index("unknown")) & (code >= 0)
+
+
+def _current(verb, code, clause):
+    """[B] the first target clause at or after ``clause`` (MAX_CLAUSES when none is left)."""
+    k = jnp.arange(MAX_CLAUSES)
+    ok = _is_target(verb, code) & (k[None] >= clause[:, None])
+    return jnp.where(ok.any(-1), jnp.argmax(ok, -1), MAX_CLAUSES)
+
+
+def _last(verb, code):
+    """[B] the last target clause (-1 when there is none)."""
+    k = jnp.arange(MAX_CLAUSES)
+    return jnp.max(jnp.where(_is_target(verb, code), k[None], -1), -1)
+
+
+def _one_clause(verb, code, clause, ordered):
+    """The verbs an ordered instance attends to: only its current clause's (all of them otherwise)."""
+    keep = jnp.arange(MAX_CLAUSES)[None] == _current(verb, code, clause)[:, None]
+    return jnp.where(ordered[:, None] & ~keep, 0, verb)

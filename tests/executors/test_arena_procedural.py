@@ -29,10 +29,23 @@ def test_encode_follows_at_most_max_clauses():
     assert [tuple(o) for o in h["ops"][: h["n_ops"]]][::2] == [(SK["pick"], C.object_seg("orange"), 2),
                                                                (SK["pick"], C.object_seg("egg"), 2)]
     assert int(h["n_ops"]) == 4 and int(m["n_ops"]) == 2
+    assert int(h["n_all"]) == int(m["n_all"]) == 5  # the whole program, for an all-clauses instance
+    assert [tuple(o) for o in m["ops"][: m["n_all"]]] == [tuple(o) for o in h["ops"][: h["n_all"]]]
+    assert int(high.encode("close the drawer, then dance")["n_all"]) == 1
     assert int(high.encode("close the drawer")["n_ops"]) == 1
     assert int(high.encode("dance")["n_ops"]) == 0
     with pytest.raises(ValueError, match="known: high, mid, low"):
         ArenaProcedural(level="best")
+
+
+def test_all_clauses_is_drawn_per_instance_with_probability_p_all_clauses():
+    keys = jax.random.split(jax.random.PRNGKey(5), 2000)
+    for p in (0.0, 0.25, 1.0):
+        ex = ArenaProcedural(replace(LEVELS["mid"], p_all_clauses=p))
+        drawn = np.asarray(ex.init(2000, keys).all_clauses)
+        assert abs(drawn.mean() - p) < 0.035, (p, drawn.mean())
+    assert np.asarray(ArenaProcedural(level="high").init(4, keys[:4]).key).tolist() == np.asarray(keys[:4]).tolist()
+    assert LEVELS["high"].p_all_clauses > LEVELS["mid"].p_all_clauses > LEVELS["low"].p_all_clauses > 0
 
 
 def test_perceived_pick_targets_are_near_the_objects():
@@ -102,6 +115,17 @@ def test_one_local_instruction_gets_done_and_it_stops():
     tables = P.GoalTables.stack([P.compile_goals(inst)])
     assert bd.stopped[0] and not bd.failed[0]
     assert P.stages_now(bd.qpos, tables)[0, 0]
+
+
+def test_one_clause_unless_the_instance_follows_all_clauses():
+    inst = _inst("arena-lh-l1", "l1-000")
+    exact = dict(grasp_miss=0.0, grasp_miss_per_clause=0.0, place_sigma=0.0)
+    one = _run(inst, ArenaProcedural(replace(LEVELS["mid"], p_all_clauses=0.0, **exact)), inst["instruction"], 12)
+    tables = P.GoalTables.stack([P.compile_goals(inst)])
+    assert one.stopped[0] and not one.failed[0]  # it stopped as if done, after the first clause
+    assert P.stages_now(one.qpos, tables)[0].tolist()[:2] == [True, False]
+    every = _run(inst, ArenaProcedural(replace(LEVELS["mid"], p_all_clauses=1.0, **exact)), inst["instruction"], 24)
+    assert P.stages_now(every.qpos, tables)[0, 1]  # it went on to the second clause
 
 
 def test_a_missed_grasp_fails_and_it_does_not_retry():

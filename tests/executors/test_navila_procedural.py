@@ -15,8 +15,13 @@ DOOR = C.semantic_code("doorway", "blue")
 
 
 @pytest.fixture(scope="module")
-def vla():
-    return NavilaProcedural(NavilaConfig(width=W, height=H, noise=0.0))
+def vla():  # p_ordered=0: limits 2 and 3 on every instance
+    return NavilaProcedural(NavilaConfig(width=W, height=H, noise=0.0, p_ordered=0.0))
+
+
+@pytest.fixture(scope="module")
+def strong():  # p_ordered=1: every instance follows its clauses in order
+    return NavilaProcedural(NavilaConfig(width=W, height=H, noise=0.0, p_ordered=1.0))
 
 
 def frame(*objects):
@@ -73,6 +78,43 @@ def test_limit3_stops_when_any_told_landmark_is_near(vla):
     f = frame((SOFA, 0, 3, 6.0), (PLANT, 19, 21, 0.5))
     acts, _ = run(vla, [f], "walk to the red sofa, then stop by the green plant")
     assert acts == ["stop"]
+
+
+def test_ordered_follows_clauses_in_order_and_moves_on_at_intermediate_targets(strong):
+    f = frame((SOFA, 0, 3, 6.0), (PLANT, 34, 37, 2.5))
+    text = "walk to the red sofa, then stop by the green plant"
+    acts, s = run(strong, [f], text)
+    assert acts[0].startswith("turn left") and int(s.clause[0]) == 0  # the first clause's sofa
+    # near the sofa (intermediate): no stop, on to the plant (on the right)
+    acts, s = run(strong, [frame((SOFA, 15, 25, 0.5), (PLANT, 34, 37, 2.5))], text)
+    assert acts[0].startswith("turn right") and int(s.clause[0]) == 1 and not bool(s.stopped[0])
+    # near the plant before the sofa: not its clause yet, it goes on toward the sofa
+    acts, _ = run(strong, [frame((SOFA, 0, 3, 6.0), (PLANT, 19, 21, 0.5))], text)
+    assert acts[0].startswith("turn left")
+    # the last clause's target stops it
+    acts, s = run(strong, [frame((SOFA, 15, 25, 0.5)), frame((PLANT, 15, 25, 0.5))], text)
+    assert acts[1] == "stop" and bool(s.stopped[0])
+    # through an intermediate doorway it goes on instead of stopping for good
+    acts, s = run(strong, [frame((DOOR, 16, 24, 0.7)), frame(), frame(), frame()],
+                  "go through the blue doorway, then turn right and walk to the red sofa")
+    assert acts[:2] == ["forward 75cm", "forward 75cm"] and acts[2] == "turn right 45deg"
+    assert not bool(s.stopped[0]) and int(s.clause[0]) == 1
+    # a new query starts again from its first clause
+    q = {k: v[None] for k, v in strong.encode(text).items()}
+    s2, _ = jax.jit(strong.act)(s, frame(), q, ctx(new=True))
+    assert int(s2.clause[0]) == 0
+
+
+def test_ordered_is_drawn_per_instance_with_probability_p_ordered():
+    keys = jax.random.split(jax.random.PRNGKey(3), 2000)
+    for p in (0.0, 0.3, 1.0):
+        ordered = np.asarray(NavilaProcedural(NavilaConfig(width=W, height=H, p_ordered=p)).init(2000, keys).ordered)
+        assert abs(ordered.mean() - p) < 0.035, (p, ordered.mean())
+    # the same key draws the same instance; p=0 leaves the per-tick stream as it was
+    a = NavilaProcedural(NavilaConfig(width=W, height=H, p_ordered=0.5)).init(4, keys[:4])
+    b = NavilaProcedural(NavilaConfig(width=W, height=H, p_ordered=0.5)).init(4, keys[:4])
+    assert (np.asarray(a.ordered) == np.asarray(b.ordered)).all()
+    assert (np.asarray(a.key) == np.asarray(keys[:4])).all()
 
 
 def test_limit4_loses_a_target_that_leaves_its_view(vla):
