@@ -237,7 +237,7 @@ def run_expert(batch, max_steps: int = C.MAX_STEPS, record: bool = False, step_f
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", default="arena-lh-l1")
-    ap.add_argument("--split", default="test", help="test | adapt | all")
+    ap.add_argument("--split", default="test", help="test | adapt | dev | all")
     ap.add_argument("--backend", default="mujoco")
     ap.add_argument("--limit", type=int, default=0, help="first N instances only")
     ap.add_argument("--out", default="")

@@ -57,6 +57,9 @@ def _edge_segment(cell, d):
     return [x0, y0, x0 + CELL, y0]
 
 
+LOOKALIKE_P = 0.5  # chance that a room's further landmark shares a colour with something in the room
+
+
 def make_layout(name: str, shape: str, seed: int) -> dict:
     rng = np.random.default_rng(seed)
     cells = SHAPES[shape]
@@ -107,22 +110,29 @@ def make_layout(name: str, shape: str, seed: int) -> dict:
               "rect": [c[0] * CELL, c[1] * CELL, (c[0] + 1) * CELL, (c[1] + 1) * CELL]}
              for k, c in enumerate(cells)]
     landmarks = _place_landmarks(rng, rooms, doorways, per_room=2 if len(cells) <= 6 else 1)
-    layout = {"name": name, "shape": shape, "seed": seed, "cells": [list(c) for c in cells],
+    layout = {"name": name, "shape": shape, "family": shape, "seed": seed, "cells": [list(c) for c in cells],
               "rooms": rooms, "walls": walls, "doorways": doorways, "landmarks": landmarks}
     check_layout(layout)
     return layout
 
 
 def _place_landmarks(rng, rooms, doorways, per_room):
+    """Landmarks against the walls; with LOOKALIKE_P a room's further landmark takes the colour of
+    one already in the room or of one of its doorways (another class): a look-alike distractor."""
     used, out = set(), []
     classes = list(LANDMARK_CLASSES)
     for r, room in enumerate(rooms):
         x0, y0, x1, y1 = room["rect"]
         placed = []
+        door_colors = [d["color"] for d in doorways if r in d["rooms"]]
         for _ in range(per_room):
+            lookalike = bool(placed) and rng.random() < LOOKALIKE_P
             for _attempt in range(50):
                 cls = classes[rng.integers(len(classes))]
                 color = COLOR_NAMES[rng.integers(len(COLOR_NAMES))]
+                if lookalike:
+                    same = [p["color"] for p in placed] + door_colors
+                    color = same[rng.integers(len(same))]
                 if (cls, color) in used:
                     continue
                 (hx, hy, _hz) = LANDMARK_CLASSES[cls][0]

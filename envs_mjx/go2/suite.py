@@ -1,7 +1,23 @@
-"""The navila-lh suite: 50 long-horizon instances over 8 procedural layouts, a fixed 10/40 split.
+"""The navila-lh suite (version 2): 65 long-horizon instances in three splits over procedural layouts.
 
-The suite is a versioned data file (``data/navila_lh_v1.json``) written by this module's generator;
-loading never regenerates it, so results stay comparable across versions of the generator.
+Splits (``suite["splits"]``): ``adapt`` (10, what adaptation sees), ``dev`` (15, for tuning scenes,
+stand-ins or agents) and ``test`` (40, final tables only). A layout *family* is a room-graph shape
+(``layouts.SHAPES``); a layout is one family drawn with one seed (doorways, colours, landmarks).
+The test split's instances come from families that no adapt or dev instance uses
+(``FAMILIES``), and the dev split's layouts are other draws than the adapt split's, so neither
+tuning on dev nor adapting on adapt has seen a test room graph.
+
+Every instance has at least one leg where context matters (each goal's ``hard`` lists them):
+``out_of_view`` (the leg's target is outside the camera's field of view where the leg starts: the
+VLA must turn to find it, and a buffer of the previous leg's frames misleads it), ``lookalike`` (a
+same-coloured thing of another class within LOOKALIKE_M of the leg's straight path: a reasoner that
+judges from the wrong frame confuses them; layouts place such distractors on purpose) and
+``turn_door`` (a doorway reached right after a turn, whose approach frames the reasoner needs to
+confirm the passage).
+
+The suite is a versioned data file (``data/navila_lh_v2.json``) written by this module's generator;
+loading never regenerates it, so results stay comparable across versions of the generator. Version
+1 (50 instances, 10/40 split, no dev split, the same layouts for adapt and test) is in git history.
 
     python -m envs_mjx.go2.suite --write     # regenerate the data file (changes the suite!)
 """
@@ -16,14 +32,20 @@ from pathlib import Path
 
 import numpy as np
 
-from envs_mjx.go2.layouts import SHAPES, make_layout
+from envs_mjx.go2.constants import CAMERA_HFOV_DEG
+from envs_mjx.go2.layouts import make_layout
 from envs_mjx.go2.nav_task import (ROBOT_RADIUS, Geodesic, doorway_goal, landmark_goal, line_of_sight,
                                    segment_clearance)
 
 DATA = Path(__file__).parent / "data"
-SUITE_FILE = DATA / "navila_lh_v1.json"
-VERSION = "navila-lh/1"
-N_INSTANCES, N_ADAPT = 50, 10
+SUITE_FILE = DATA / "navila_lh_v2.json"
+VERSION = "navila-lh/2"
+SPLITS = {"adapt": 10, "dev": 15, "test": 40}  # instances per split, generated in this order
+# families apart, each side with small and large room graphs (2/4/6 rooms; 3/3/4/5/4)
+FAMILIES = {"adapt": ("two-rooms", "t-shape", "corridor"), "dev": ("two-rooms", "t-shape", "corridor"),
+            "test": ("row-of-three", "l-shape", "square", "u-shape", "zigzag")}
+LAYOUTS_PER_FAMILY = {"adapt": 1, "dev": 1, "test": 2}
+LOOKALIKE_M = 2.0  # a same-coloured distractor this near the leg's straight path makes it a lookalike leg
 MAX_SIM_SECONDS, MAX_DECISIONS = 180.0, 128
 
 _WALK = ("walk to the {t}", "head to the {t}", "go to the {t}", "pass by the {t}")
@@ -71,6 +93,29 @@ def _leg_ok(layout, a, goal, landmark_index=None):
             and segment_clearance(layout, a, stand) > ROBOT_RADIUS)
 
 
+def _point_segment(p, a, b) -> float:
+    p, a, b = (np.asarray(v, float) for v in (p, a, b))
+    t = np.clip(np.dot(p - a, b - a) / max(np.dot(b - a, b - a), 1e-9), 0.0, 1.0)
+    return float(np.linalg.norm(p - (a + t * (b - a))))
+
+
+def _hard(layout, a, heading, goal, turn) -> list[str]:
+    """Why a leg from a (robot heading ``heading``) to goal needs the right context."""
+    tags = []
+    d = np.asarray(goal["target"], float) - a
+    off = (math.atan2(d[1], d[0]) - heading + math.pi) % (2 * math.pi) - math.pi
+    if abs(off) > math.radians(CAMERA_HFOV_DEG / 2):
+        tags.append("out_of_view")
+    things = [(lm["cls"], lm["color"], lm["center"]) for lm in layout["landmarks"]]
+    things += [("doorway", dr["color"], dr["center"]) for dr in layout["doorways"]]
+    if any(color == goal["color"] and cls != goal["cls"]
+           and _point_segment(c, a, goal["target"]) < LOOKALIKE_M for cls, color, c in things):
+        tags.append("lookalike")
+    if goal["kind"] == "doorway" and turn:
+        tags.append("turn_door")
+    return tags
+
+
 def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | None:
     rooms = layout["rooms"]
     adj = {k: [] for k in range(len(rooms))}
@@ -99,6 +144,7 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
         turn = _turn_word(heading, direction)
         text = template.format(t=f"{goal['color']} {goal['cls']}", **fmt)
         goal["clause"] = text
+        goal["hard"] = _hard(layout, pos, heading, goal, turn)
         clauses.append(f"{turn} and {text}" if turn else text)
         goals.append(goal)
         end = np.array(goal.get("stand", goal["point"]))  # where the robot will be after it
@@ -134,7 +180,7 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
         return None
     if not add(landmark_goal(finals[rng.integers(len(finals))]), _STOP[rng.integers(len(_STOP))]):
         return None
-    if len(goals) < 3 + (len(layout["rooms"]) > 3):
+    if len(goals) < 3 + (len(layout["rooms"]) > 3) or not any(g["hard"] for g in goals):
         return None
     text = ", ".join(clauses[:-1]) + ", then " + clauses[-1]
     shortest = Geodesic(layout, goals[-1].get("stand", goals[-1]["point"]))(start)
@@ -145,24 +191,34 @@ def make_instance(layout: dict, rng: np.random.Generator, iid: str) -> dict | No
             "shortest_path": round(float(shortest), 3)}
 
 
+def split_layouts(seed: int) -> dict[str, list[dict]]:
+    """The layouts of each split: LAYOUTS_PER_FAMILY draws of each of its FAMILIES, seeds apart."""
+    out = {}
+    for si, split in enumerate(SPLITS):
+        out[split] = [make_layout(f"{family}-{split[0]}{k}", family, seed + 100 * si + 10 * fi + k)
+                      for fi, family in enumerate(FAMILIES[split]) for k in range(LAYOUTS_PER_FAMILY[split])]
+    return out
+
+
 def generate(seed: int = 2026) -> dict:
-    rng = np.random.default_rng(seed)
-    layouts = [make_layout(f"L{k}-{shape}", shape, seed + k) for k, shape in enumerate(SHAPES)]
-    instances, attempts = [], 0
-    while len(instances) < N_INSTANCES:
-        layout = layouts[attempts % len(layouts)]
-        attempts += 1
-        if attempts > 100_000:
-            raise RuntimeError("instance generation did not converge; check the layouts")
-        inst = make_instance(layout, rng, f"nav-{len(instances):03d}")
-        if inst is not None:
-            instances.append(inst)
-    order = list(np.random.default_rng(seed + 1).permutation(N_INSTANCES))
-    adapt = sorted(instances[k]["id"] for k in order[:N_ADAPT])
-    test = sorted(instances[k]["id"] for k in order[N_ADAPT:])
+    by_split = split_layouts(seed)
+    instances, splits = [], {}
+    for si, (split, n) in enumerate(SPLITS.items()):
+        rng = np.random.default_rng([seed, si])
+        layouts, ids, attempts = by_split[split], [], 0
+        while len(ids) < n:
+            layout = layouts[len(ids) % len(layouts)]  # each layout gets its share of the split
+            attempts += 1
+            if attempts > 100_000:
+                raise RuntimeError(f"instance generation for the {split} split did not converge; check the layouts")
+            inst = make_instance(layout, rng, f"nav-{len(instances):03d}")
+            if inst is not None and all(inst["instruction"] != i["instruction"] for i in instances):
+                instances.append(inst)
+                ids.append(inst["id"])
+        splits[split] = sorted(ids)
     return {"version": VERSION, "seed": seed, "max_sim_seconds": MAX_SIM_SECONDS,
-            "max_decisions": MAX_DECISIONS, "layouts": layouts, "instances": instances,
-            "splits": {"adapt": adapt, "test": test}}
+            "max_decisions": MAX_DECISIONS, "layouts": [lay for ls in by_split.values() for lay in ls],
+            "instances": instances, "splits": splits}
 
 
 @lru_cache(maxsize=None)

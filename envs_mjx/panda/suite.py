@@ -1,4 +1,9 @@
-"""The arena-lh-l1 / arena-lh-l2 suites: 50 long-horizon table-top instances each, a fixed 10/40 split.
+"""The arena-lh-l1 / arena-lh-l2 suites: 65 long-horizon table-top instances each, in three splits.
+
+Splits (``suite["splits"]``): ``adapt`` (10) and ``test`` (40), drawn from one seed, and ``dev``
+(15 further instances from another seed, DEV_SEED_OFFSET apart) for tuning scenes, stand-ins or
+agents; the test split makes the final tables only. L1 version 2 and L2 version 3 added the dev
+split to L1 version 1 and L2 version 2 (their adapt and test instances are unchanged).
 
 In the style of VLA-Arena's Long Horizon levels: L1 chains 2-3 independent pick-and-place skills
 (any order works); L2 are longer workflows, 3-4 stages with 2-3 objects moved, whose stages depend
@@ -25,9 +30,10 @@ from envs_mjx.panda import constants as C
 
 DATA = Path(__file__).parent / "data"
 SUITES = ("arena-lh-l1", "arena-lh-l2")
-N_INSTANCES, N_ADAPT = 50, 10
+N_INSTANCES, N_ADAPT, N_DEV = 50, 10, 15  # N_INSTANCES: adapt + test
 SEEDS = {"arena-lh-l1": 2027, "arena-lh-l2": 3027}
-VERSIONS = {"arena-lh-l1": 1, "arena-lh-l2": 2}
+DEV_SEED_OFFSET = 500
+VERSIONS = {"arena-lh-l1": 2, "arena-lh-l2": 3}
 
 
 def version(name: str) -> str:
@@ -256,8 +262,17 @@ def generate(name: str, seed: int | None = None) -> dict:
     order = list(np.random.default_rng(seed + 1).permutation(N_INSTANCES))
     adapt = sorted(instances[k]["id"] for k in order[:N_ADAPT])
     test = sorted(instances[k]["id"] for k in order[N_ADAPT:])
+    dev_rng, dev = np.random.default_rng(seed + DEV_SEED_OFFSET), []
+    while len(dev) < N_DEV:
+        attempts += 1
+        if attempts > 20_000:
+            raise RuntimeError("dev instance generation did not converge")
+        inst = make_instance(name, dev_rng, f"{prefix}-{len(instances):03d}")
+        if inst is not None and all(inst["instruction"] != i["instruction"] for i in instances):
+            instances.append(inst)
+            dev.append(inst["id"])
     return {"version": version(name), "seed": seed, "max_steps": C.MAX_STEPS, "control_dt": C.CONTROL_DT,
-            "instances": instances, "splits": {"adapt": adapt, "test": test}}
+            "instances": instances, "splits": {"adapt": adapt, "dev": dev, "test": test}}
 
 
 @lru_cache(maxsize=None)

@@ -12,9 +12,18 @@ harness, each an editable policy with named parameters and each switchable off t
                                    latest frame, no checkpoints.
 - recovery       ("recover"):      when the VLA stops (done or failed) with the stage not done, a
                                    corrective retry of the stage is kept until it is done.
-- completion     ("completion"):   the stop is declared only when the reasoner confirms the
-                                   goals not yet confirmed (the last stage) against the latest
-                                   frame. Off: stop when the VLA stops on the last stage.
+- completion     ("completion"):   the stop is declared only when the reasoner confirms every
+                                   lasting stage (an "open" that a later "close" undoes is left
+                                   out), earlier ones included, against the latest frame; an earlier
+                                   stage found undone again is rolled back to (at most
+                                   ``max_rollbacks`` times). Off: stop when the VLA stops on the
+                                   last stage.
+
+Why the completion check looks at earlier stages: on a table, a later motion can undo an earlier
+placement (an arm that sweeps past knocks the peach off the plate), and the instruction asks for
+the final state, not for each stage once. An engineer who writes a completion check before any
+adaptation checks what the instruction asks for; checking only the last stage would be a
+weakened design.
 """
 
 from __future__ import annotations
@@ -37,6 +46,7 @@ class Params:
     confirm_boundaries: int = 1  # consecutive "reached" answers before a stage advances
     max_retries: int = 3  # corrective retries of one stage before moving on regardless
     checkpoints: int = 4  # stage-confirmation frames kept for the reasoner
+    max_rollbacks: int = 3  # returns to an earlier stage found undone (then: keep checking)
 
 
 @dataclass
@@ -51,6 +61,7 @@ class State:
     retries: int = 0
     checkpoints: list = field(default_factory=list)
     check: list = field(default_factory=list)  # without a task plan: the stages completion checks
+    rollbacks: int = 0
 
 
 def reset(task, reasoner):
@@ -93,8 +104,22 @@ def _lasting(goals: list) -> list:
 
 
 def _remaining(s: State) -> list:
-    """What the completion check asks about: the goals not confirmed yet."""
-    return s.goals[s.index:] if s.params.task_plan else _lasting(s.check or s.goals)
+    """What the completion check asks about: every stage whose effect should hold at the end."""
+    return _lasting(s.check or s.goals)
+
+
+def _first_undone(s: State, R: int, reasoner):
+    """The first earlier lasting stage the reasoner no longer sees done (None if all look done)."""
+    lasting = _lasting(s.goals)
+    for k, g in enumerate(s.goals[:-1]):
+        if g not in lasting:
+            continue
+        try:
+            if not reasoner.ask("goal_status", goal=g, frames=[R])["reached"]:
+                return k
+        except ReasonerError:
+            return None
+    return None
 
 
 def step(s: State, obs, reasoner):
@@ -128,6 +153,13 @@ def step(s: State, obs, reasoner):
                     evidence = verdict["evidence"]
                 except ReasonerError:
                     stop = False
+                if not stop and p.task_plan and s.rollbacks < p.max_rollbacks:
+                    back = _first_undone(s, R, reasoner)
+                    if back is not None:
+                        s.index, s.mode, s.retries, s.confirmations = back, "recover", 1, 0
+                        s.rollbacks += 1
+                        s.query, refresh, progress = _stage_query(s), True, "rollback"
+                        mechanisms.append("rollback")
             else:
                 stop = stopped
             if stop:

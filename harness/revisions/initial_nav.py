@@ -7,12 +7,24 @@ named parameters and each switchable off through ``Task.options`` (the runtime a
                                    is given one goal at a time. Off: the whole instruction.
 - progress       (always on):      a goal advances only when the reasoner confirms it reached.
 - context        ("buffer_reset"): the VLA's visual buffer is refreshed when its goal or mode changes;
-                 ("compact_context" on): the reasoner sees only the latest frame, no checkpoints.
+                                   the reasoner sees the frames where earlier goals were confirmed
+                                   (checkpoints), the ``recent_frames`` boundaries before this one
+                                   and the latest frame;
+                 ("compact_context" on): the reasoner sees only the latest frame.
 - recovery       ("recover"):      when the VLA stops short, stalls or loses its target, a corrective
                                    query is kept until the target is back in view.
 - completion     ("completion"):   the stop is declared only when the reasoner confirms the final
                                    goal against the remaining goals. Off: stop when the VLA stops on
                                    the last goal.
+
+Why the reasoner gets the recent frames: whether a goal is reached is not always visible in one
+frame. A doorway passage is the clearest case: ahead of it, however near, the robot has not passed
+it yet; once through, the doorway is behind the camera. Only frames of the approach together with
+the motion since (odometry) show a passage, so a judge of "went through the blue doorway" must be
+shown the approach. At 0.5 m/s and a boundary every 1.5 s, three boundaries cover the last ~2 m,
+about the approach from where a doorway fills the view to its plane and a little beyond;
+checkpoints alone (frames where earlier goals were confirmed) never show it. Twelve frames at most reach the reasoner per
+question, so checkpoints (4) + recent (3) + latest stay well inside that.
 """
 
 from __future__ import annotations
@@ -38,6 +50,7 @@ class Params:
     lost_boundaries: int = 3  # boundaries without the target in view that count as lost
     max_recover_boundaries: int = 6  # give up a corrective query after this many boundaries
     checkpoints: int = 4  # goal-confirmation frames kept for the reasoner
+    recent_frames: int = 3  # boundaries before the latest whose frames the reasoner also sees
 
 
 @dataclass
@@ -53,6 +66,7 @@ class State:
     last_seen: int = -1  # R_i of the last boundary with the current target in view
     positions: list = field(default_factory=list)
     recover_since: int = -1
+    seen: list = field(default_factory=list)  # R_i of the boundaries so far (the recent frames)
 
 
 def reset(task, reasoner):
@@ -81,7 +95,10 @@ def _last_target(reasoner, instruction):
 def _reasoner_frames(s: State, latest: int) -> list:
     if s.params.compact_context:
         return [latest]
-    return [r for r in s.checkpoints[-s.params.checkpoints:] if r != latest] + [latest]
+    p = s.params
+    recent = s.seen[-p.recent_frames - 1:-1] if p.recent_frames > 0 else []
+    earlier = set(s.checkpoints[-p.checkpoints:] if p.checkpoints > 0 else []) | set(recent)
+    return sorted(r for r in earlier if r < latest) + [latest]
 
 
 def _stalled(s: State) -> bool:
@@ -96,6 +113,7 @@ def step(s: State, obs, reasoner):
     p = s.params
     R = obs.request_id
     s.positions.append(tuple(obs.proprioception["odometry"][:2]))
+    s.seen.append(R)
     goal = s.goals[s.index]
     last = s.index == len(s.goals) - 1
     refresh, stop, progress, mechanisms = False, False, "hold", []

@@ -17,19 +17,49 @@ def test_data_file_is_the_generator_output():
 
 def test_suite_shape():
     d = suite.load()
-    assert d["version"] == suite.VERSION
-    assert len(d["instances"]) == 50
-    adapt, test = d["splits"]["adapt"], d["splits"]["test"]
-    assert len(adapt) == 10 and len(test) == 40 and not set(adapt) & set(test)
+    assert d["version"] == suite.VERSION == "navila-lh/2"
+    assert len(d["instances"]) == 65
+    adapt, dev, test = d["splits"]["adapt"], d["splits"]["dev"], d["splits"]["test"]
+    assert (len(adapt), len(dev), len(test)) == (10, 15, 40)
     assert len({i["layout"] for i in d["instances"]}) >= 6
     for inst in d["instances"]:
         assert len(inst["goals"]) >= 3
+        assert any(g["hard"] for g in inst["goals"]), inst["id"]  # a leg where context matters
         assert inst["shortest_path"] > 0
         for g in inst["goals"]:  # every goal is named in the instruction, in order
             assert f"{g['color']} {g['cls']}" in inst["instruction"].lower()
         names = [f"{g['color']} {g['cls']}" for g in inst["goals"]]
         text = inst["instruction"].lower()
         assert [text.index(n) for n in names] == sorted(text.index(n) for n in names)
+
+
+def test_splits_are_disjoint_and_test_families_are_unseen():
+    d = suite.load()
+    sp = d["splits"]
+    assert set(sp) == {"adapt", "dev", "test"}
+    ids = [i for s in sp.values() for i in s]
+    assert len(ids) == len(set(ids)) and set(ids) == {i["id"] for i in d["instances"]}
+    layout_of = {i["id"]: i["layout"] for i in d["instances"]}
+    family = {lay["name"]: lay["family"] for lay in d["layouts"]}
+    layouts = {k: {layout_of[i] for i in v} for k, v in sp.items()}
+    families = {k: {family[n] for n in v} for k, v in layouts.items()}
+    assert not families["test"] & (families["adapt"] | families["dev"])  # no test room graph seen before
+    assert not layouts["dev"] & layouts["adapt"]  # dev: separate layouts
+    assert len(families["test"]) >= 4
+    for k, v in sp.items():  # every kind of context-heavy leg in every split
+        tags = {t for i in d["instances"] if i["id"] in v for g in i["goals"] for t in g["hard"]}
+        assert tags == {"out_of_view", "lookalike", "turn_door"}, (k, tags)
+
+
+def test_leg_tags_follow_their_geometry():
+    lay = {"landmarks": [{"cls": "plant", "color": "red", "center": [2.0, 0.5]}],
+           "doorways": [{"color": "blue", "center": [9.0, 9.0]}]}
+    goal = {"kind": "landmark", "cls": "sofa", "color": "red", "target": [4.0, 0.0]}
+    assert suite._hard(lay, np.zeros(2), 0.0, goal, "") == ["lookalike"]  # ahead, a red plant beside the path
+    assert suite._hard(lay, np.zeros(2), np.pi, goal, "turn around") == ["out_of_view", "lookalike"]
+    door = {"kind": "doorway", "cls": "doorway", "color": "green", "target": [0.0, 3.0]}
+    assert suite._hard(lay, np.zeros(2), np.pi / 2, door, "turn left") == ["turn_door"]
+    assert suite._hard(lay, np.zeros(2), np.pi / 2, door, "") == []
 
 
 def test_layout_fits_slots_and_rejects_overflow():

@@ -18,10 +18,13 @@ def test_data_file_is_the_generator_output(name):
 def test_suite_shape(name):
     d = suite.load(name)
     assert d["version"] == suite.version(name) and d["max_steps"] == 600 and d["control_dt"] == 0.05
-    assert len(d["instances"]) == 50
-    adapt, test = d["splits"]["adapt"], d["splits"]["test"]
-    assert len(adapt) == 10 and len(test) == 40 and not set(adapt) & set(test)
-    assert set(adapt) | set(test) == {i["id"] for i in d["instances"]}
+    assert len(d["instances"]) == 65
+    adapt, dev, test = d["splits"]["adapt"], d["splits"]["dev"], d["splits"]["test"]
+    assert (len(adapt), len(dev), len(test)) == (10, 15, 40)
+    assert not set(adapt) & set(test) and not set(dev) & (set(adapt) | set(test))
+    assert set(adapt) | set(dev) | set(test) == {i["id"] for i in d["instances"]}
+    text = {i["id"]: i["instruction"] for i in d["instances"]}
+    assert not {text[i] for i in dev} & {text[i] for i in adapt + test}  # dev: separate instances
     for inst in d["instances"]:
         assert len(inst["stages"]) >= 2 and inst["goal"]
         P.compile_goals(inst)  # fits the fixed tables
