@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-import adahvla_jax.evaluate as evaluate
+from adahvla_jax.evaluate import evaluate_candidates
 from adahvla_jax import registry
 from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, RolloutConfig
 from adahvla_jax.worlds import get_world, programs
@@ -22,7 +22,7 @@ def test_initial_and_single_vla_in_one_batch(tmp_path):
     cands = {n: registry.resolve_harness(n, get_world("tabletop")) for n in ("initial", "single-vla")}
     assert cands["initial"].name == "initial_arm.py"
     outs = {n: tmp_path / n for n in cands}
-    res = evaluate.evaluate_candidates(cfg, cands, outs, show_progress=False)
+    res = evaluate_candidates(cfg, cands, outs, show_progress=False)
     for name, r in res.items():
         assert r["metrics"][:2] == ["success", "goal_condition"] and r["n_rollouts"] == 2
         saved = json.loads((outs[name] / "results.json").read_text())
@@ -39,12 +39,12 @@ def test_initial_and_single_vla_in_one_batch(tmp_path):
 
 def test_another_revision_does_not_recompile(tmp_path):
     cfg = _cfg(limit=1)
-    evaluate.evaluate_candidates(cfg, {"a": registry.resolve_harness("initial", get_world("tabletop"))}, {"a": None},
+    evaluate_candidates(cfg, {"a": registry.resolve_harness("initial", get_world("tabletop"))}, {"a": None},
                                  show_progress=False)
     before = programs.TRACES["count"]
     rev = tmp_path / "variant.py"
     rev.write_text(get_world("tabletop").harnesses["initial"].read_text().replace("max_retries: int = 3", "max_retries: int = 1"))
-    evaluate.evaluate_candidates(cfg, {"b": rev}, {"b": None}, show_progress=False)
+    evaluate_candidates(cfg, {"b": rev}, {"b": None}, show_progress=False)
     assert programs.TRACES["count"] == before
 
 
@@ -92,8 +92,8 @@ def test_a_rollout_does_not_depend_on_its_batch(executor):
                               executor=ExecutorConfig(name=executor),
                               rollout=RolloutConfig(repeats=2, max_decisions=8))
     initial = registry.resolve_harness("initial", get_world("tabletop"))
-    alone = evaluate.evaluate_candidates(cfg, {"a": initial}, {}, show_progress=False)["a"]
-    beside = evaluate.evaluate_candidates(cfg, {"a": initial, "b": registry.resolve_harness("single-vla", get_world("tabletop"))},
+    alone = evaluate_candidates(cfg, {"a": initial}, {}, show_progress=False)["a"]
+    beside = evaluate_candidates(cfg, {"a": initial, "b": registry.resolve_harness("single-vla", get_world("tabletop"))},
                                           {}, show_progress=False)["a"]
     strip = lambda o: (o["instance_id"], o["repeat"], o["status"], o["decisions"], o["metrics"])  # noqa: E731
     assert [strip(o) for o in alone["per_instance"]] == [strip(o) for o in beside["per_instance"]]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
@@ -218,20 +219,41 @@ def test_analysis_tells_a_skipped_stage_from_an_undone_one_and_proposes_their_fi
     assert aimed == ["arm-progress-confirm-twice"] and "arm-completion-checks-earlier-stages" in also
 
 
+def _summary(restart):
+    return [(n["index"], n["parent"], n["revision"], n["digest"], n["status"], n["review"],
+             n["adapt"] and n["adapt"]["success_rate"], n["assessment"] and n["assessment"]["verdict"])
+            for n in restart.graph.nodes]
+
+
+def _restarts(root, agents="offline", n=2, suite="navila-lh"):
+    from adapt.search_agents import offline_agents
+    acfg = AdaptConfig(budget=3, repeats=1)
+    base = EvalConfig(env=EnvConfig(suite=suite), rollout=RolloutConfig(max_decisions=40))
+    out = []
+    for k in range(n):
+        cfg = replace(base, rollout=replace(base.rollout, seed=k))
+        reasoner = make_reasoner(cfg, seed=k)
+        out.append(Restart(root / f"restart_{k}", acfg, cfg, get_world(base_world(suite)).harnesses["initial"],
+                           offline_agents(agents, acfg, reasoner, seed=k), AdaptationMemory(root / f"mem_{k}"),
+                           log=lambda *_: None))
+    return out
+
+
+def base_world(suite):
+    from adahvla_jax.worlds import world_of
+    return world_of(suite).name
+
+
 @pytest.mark.slow
-def test_lockstep_restarts_select_what_one_after_another_did(tmp_path):
-    """Batching every restart's round (and the test split) changes nothing: the same graphs and
-    every number of selected.json as the code that ran restarts one after another (golden file)."""
-    golden = json.loads((ROOT / "tests" / "data" / "adapt_navila_golden.json").read_text())
-    out = tmp_path / "run"
-    cmd = [sys.executable, "-m", *golden["command"].split()[2:], "--out", str(out)]
-    subprocess.run(cmd, check=True, cwd=ROOT, capture_output=True, timeout=1200)
-    top = json.loads((out / "selected.json").read_text())
-    for r in top["restarts"]:
-        for k in ("wall_seconds", "source", "agent_calls"):
-            r.pop(k, None)
-    assert top == golden["selected"]
-    for k, want in enumerate(golden["graphs"]):
-        g = json.loads((out / f"restart_{k}" / "graph.json").read_text())
-        assert [[n["index"], n["parent"], n["revision"], n["digest"], n["status"], n["adapt"] and n["adapt"]["success_rate"],
-                 n["assessment"] and n["assessment"]["verdict"]] for n in g["nodes"]] == want
+def test_lockstep_restarts_search_as_one_after_another(tmp_path):
+    """Batching every restart's round (smoke rollouts, scoring) changes nothing: each restart, with
+    its own seed and reasoner, builds the same graph and selects the same candidate as alone."""
+    from adapt.loop import run_restarts
+    alone = []
+    for r in _restarts(tmp_path / "alone"):
+        best = run_restarts([r], r.log)[0]
+        alone.append((_summary(r), best["index"]))
+    together = _restarts(tmp_path / "together")
+    bests = run_restarts(together, lambda *_: None)
+    assert [(_summary(r), b["index"]) for r, b in zip(together, bests)] == alone
+    assert any(len(s) > 1 for s, _ in alone)  # the search proposed something

@@ -3,10 +3,17 @@ import numpy as np
 import pytest
 
 from adahvla_jax import registry
+from adahvla_jax.worlds import get_world, load_suite
 from executors import base as B
 
+BUILT_IN = {**get_world("navigation").executors, **get_world("tabletop").executors}
 
-@pytest.mark.parametrize("name", sorted(registry.EXECUTORS))
+
+def test_the_worlds_executors_are_known_by_name():
+    assert len(BUILT_IN) == 5 and set(BUILT_IN) <= set(registry.known_executors())
+
+
+@pytest.mark.parametrize("name", sorted(BUILT_IN))
 def test_every_registered_executor_jits(name):
     ex = registry.make_executor(name)
     cfg = ex.config
@@ -28,11 +35,11 @@ def test_unknown_names_list_the_known_ones():
     with pytest.raises(ValueError, match="navila-procedural"):
         registry.make_executor("no-such-vla")
     with pytest.raises(ValueError, match="initial"):
-        registry.resolve_harness("no-such-harness")
+        registry.resolve_harness("no-such-harness", get_world("navigation"))
     with pytest.raises(FileNotFoundError):
-        registry.resolve_harness("missing/harness.py")
+        registry.resolve_harness("missing/harness.py", get_world("navigation"))
     with pytest.raises(ValueError, match="navila-lh"):
-        registry.load_suite("nope")
+        load_suite("nope")
 
 
 def test_register_by_module_attr_is_lazy():
