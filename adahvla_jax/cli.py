@@ -75,6 +75,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="physics engine (default: mjx on an accelerator, mujoco on a CPU)")
     ap.add_argument("--executor", default="", help="registered executor name or module:attr (default: the "
                     "world's: navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
+    ap.add_argument("--checkpoint", default="", help="weights for the executor: passed to its factory as "
+                    "`checkpoint` (a learned head's orbax folder; README, \"Plug a head\")")
     ap.add_argument("--reasoner", default="grounded",
                     help="grounded (offline, privileged: reads true poses), perceiving (offline, judges only "
                          "the frames the harness sends) or openai (a real VLM)")
@@ -108,7 +110,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
     return EvalConfig(
         env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
                       width=w, height=h, locomotion=args.locomotion),
-        executor=ExecutorConfig(name=args.executor),
+        executor=ExecutorConfig(name=args.executor, checkpoint=args.checkpoint),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
                               reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,

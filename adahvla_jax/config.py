@@ -27,6 +27,7 @@ class EnvConfig:
 class ExecutorConfig:
     name: str = ""  # "" = the world's default executor
     noise: float = 0.04
+    checkpoint: str = ""  # given to the executor's factory as `checkpoint` (a learned head's weights)
 
 
 @dataclass(frozen=True)

@@ -192,10 +192,14 @@ class Batch:
         query, ctx = self._pending
         was_active = self.active.copy()
         self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
+        # a world whose segment checks the executor's output names the instances it failed
+        fault = getattr(self.world, "executor_fault", None)
         for b in np.flatnonzero(was_active):
             if not finite[b]:
-                self.fail(b, "failed", f"physics: non-finite or diverged state in the segment after R_{R} "
-                                       f"(t={t:.1f}-{t + dt:.1f} s)")
+                what = (f"executor: non-finite output at R_{R} from {self.executor.name!r}"
+                        if fault is not None and fault[b] else
+                        f"physics: non-finite or diverged state in the segment after R_{R}")
+                self.fail(b, "failed", f"{what} (t={t:.1f}-{t + dt:.1f} s)")
                 continue
             if self.evidence is not None:
                 self.evidence.segment(b, R, *records[b])

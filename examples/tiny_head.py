@@ -1,9 +1,10 @@
 """A complete example of plugging a JAX-ported VLA head into adahvla-jax.
 
     python -m examples.tiny_head --init runs/tiny_head_ckpt     # write random weights (orbax)
-    python -m adahvla_jax.evaluate --executor examples.tiny_head:make --split adapt --limit 2
+    python -m adahvla_jax.evaluate --executor examples.tiny_head:make --checkpoint runs/tiny_head_ckpt \
+        --split adapt --limit 2
 
-``make`` reads the checkpoint folder from TINY_HEAD_CKPT (default runs/tiny_head_ckpt). A real head
+Without --checkpoint, ``make`` reads the folder from TINY_HEAD_CKPT (default runs/tiny_head_ckpt). A real head
 would be your ported VLA's action head and its converted weights; the contract is the same:
 ``module.apply(params, inputs) -> logits over executors.base.ACTIONS``.
 """
@@ -34,6 +35,7 @@ def init_params(seed: int = 0, config: NavilaConfig = NavilaConfig()):
 
 
 def make(checkpoint: str | None = None, config: NavilaConfig = NavilaConfig(noise=0.0)) -> FlaxHead:
+    """The evaluator passes ``checkpoint`` (--checkpoint) and ``config`` (the world's camera)."""
     ckpt = checkpoint or os.environ.get("TINY_HEAD_CKPT", "runs/tiny_head_ckpt")
     return FlaxHead.from_checkpoint(TinyHead(), ckpt, name="tiny-head", config=config)
 

@@ -110,6 +110,8 @@ def _container_floor_table() -> np.ndarray:
 class ArenaProcedural:
     """``name`` carries the level: compiled programs are cached by name and config."""
 
+    world = "tabletop"
+
     def __init__(self, config: ArenaConfig | None = None, level: str | None = None):
         if config is None:
             if level not in LEVELS:
@@ -288,13 +290,14 @@ def _place_code(place: str) -> tuple[int, int]:
     return C.object_seg(place), PLACE_OBJECT
 
 
-def high(**kw) -> ArenaProcedural:
-    return ArenaProcedural(level="high", **kw)
+# The registry's factories: the world's executor config (its camera) when given.
+def high(config: ArenaConfig | None = None) -> ArenaProcedural:
+    return ArenaProcedural(config, level="high")
 
 
-def mid(**kw) -> ArenaProcedural:
-    return ArenaProcedural(level="mid", **kw)
+def mid(config: ArenaConfig | None = None) -> ArenaProcedural:
+    return ArenaProcedural(config, level="mid")
 
 
-def low(**kw) -> ArenaProcedural:
-    return ArenaProcedural(level="low", **kw)
+def low(config: ArenaConfig | None = None) -> ArenaProcedural:
+    return ArenaProcedural(config, level="low")

@@ -58,7 +58,20 @@ class Context:
 
 
 class Executor(Protocol):
-    """A VLA as the rollout engine sees it."""
+    """A VLA as the rollout engine sees it.
+
+    Optional parts (the learned heads, executors.flax_head and executors.flax_arm_head, have them):
+
+    - ``world``: the world it is built for ("navigation", "tabletop"), checked when it is loaded;
+    - ``params``: its weights, a pytree. The segment passes them as an argument of the jitted
+      program, so an executor reads its weights only from ``self.params``: another checkpoint then
+      never recompiles and never runs on the weights of the first. Whatever else shapes the program
+      must show in ``name``, ``config`` or ``module`` (the program cache's key);
+    - ``describe() -> dict``: what results.json records of it (checkpoint path, ...); the
+      evaluator adds the digest of ``params``;
+    - ``state.fault`` [B] bool: its own output was non-finite (a discrete head's logits, which
+      argmax would hide); the segment fails those instances with "executor: non-finite output".
+    """
 
     name: str
 
@@ -70,3 +83,10 @@ class Executor(Protocol):
 
     def act(self, state, frames: Frames, query: dict, context: Context, tick: int) -> tuple[Any, jnp.ndarray]:
         """One tick: new state and the mid-level action [B] in force for this tick."""
+
+
+def check_head_output(name: str, out, shape: tuple, what: str, given: str) -> None:
+    """At trace time (shapes are static): a learned head's output has this shape and a float dtype."""
+    if tuple(out.shape) != tuple(shape) or not jnp.issubdtype(out.dtype, jnp.floating):
+        raise ValueError(f"head {name!r} returned {tuple(out.shape)} {out.dtype} for {given}; "
+                         f"expected {tuple(shape)} float: {what}")

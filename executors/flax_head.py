@@ -1,10 +1,12 @@
-"""Plug a JAX-ported VLA head: a flax module with an orbax checkpoint, by registry name.
+"""Plug a JAX-ported navigation VLA head: a flax module with an orbax checkpoint, by registry name.
 
 The head sees what the stand-in sees (the visual buffer's per-object features for the targets its
 instruction names, over the frames the harness lets it attend to, plus the instruction's clause
 verbs) and returns logits over NaVILA's mid-level actions; this class keeps the buffer, the
 context handling (refresh, attended frames) and the action durations, so a head is only a
-function of its inputs. Register yours:
+function of its inputs: ``module.apply(params, x)`` with ``x`` one instance's ``head_inputs``
+[input_size(buffer)] -> logits [10] (the README's "Plug a head" section gives the layout).
+Register yours:
 
     from adahvla_jax.registry import register_executor
     register_executor("my-head", "my_pkg.heads:make")     # make(**kw) -> FlaxHead(...)
@@ -21,6 +23,7 @@ import jax.numpy as jnp
 
 from executors import base as B
 from executors.navila_procedural import MAX_CLAUSES, N_CODES, VERBS, NavilaConfig, NavilaProcedural
+from executors.weights import restore
 
 
 def head_inputs(count, bearing, near, length, n_frames, verb, code, buffer: int):
@@ -40,23 +43,31 @@ def input_size(buffer: int) -> int:
 class FlaxHead(NavilaProcedural):
     """An executor whose decisions come from ``module.apply(params, inputs) -> logits [10]``."""
 
-    def __init__(self, module, params, name: str = "flax-head", config: NavilaConfig = NavilaConfig(noise=0.0)):
+    def __init__(self, module, params, name: str = "flax-head", config: NavilaConfig = NavilaConfig(noise=0.0),
+                 checkpoint: str | Path | None = None):
+        if not isinstance(config, NavilaConfig):
+            raise TypeError(f"head {name!r}: a navigation head takes a NavilaConfig, got {type(config).__name__} "
+                            "(is this a table-top suite? use executors.flax_arm_head.FlaxArmHead there)")
         super().__init__(config)
         self.module, self.params, self.name = module, params, name
+        self.checkpoint = str(checkpoint) if checkpoint else None
 
     @classmethod
     def from_checkpoint(cls, module, checkpoint: str | Path, **kw) -> "FlaxHead":
-        import orbax.checkpoint as ocp
-        path = Path(checkpoint).resolve()
-        if not path.exists():
-            raise FileNotFoundError(f"no orbax checkpoint at {path}")
-        return cls(module, ocp.StandardCheckpointer().restore(path), **kw)
+        path = Path(checkpoint).expanduser().resolve()
+        return cls(module, restore(path), checkpoint=path, **kw)
+
+    def describe(self) -> dict:
+        return {"checkpoint": self.checkpoint, "module": type(self.module).__qualname__}
 
     def _choose(self, count, bearing, near, ahead, length, n_frames, verb, code, turn,
                 door_moves, door_done, k_noise, k_pick):
         x = head_inputs(count, bearing, near, length, n_frames, verb, code, self.config.buffer)
         logits = self.module.apply(self.params, x)
-        return jnp.argmax(logits).astype(jnp.int32), door_moves, door_done
+        B.check_head_output(self.name, logits, (len(B.ACTIONS),), "one logit per executors.base.ACTIONS",
+                     f"input [{x.shape[0]}]")
+        ok = jnp.isfinite(logits).all()
+        return jnp.where(ok, jnp.argmax(logits), B.STOP).astype(jnp.int32), door_moves, door_done, ok
 
 
 def save_params(params, checkpoint: str | Path) -> Path:

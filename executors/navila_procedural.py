@@ -67,6 +67,7 @@ class NavilaState:
     door_moves: jnp.ndarray  # forward moves left of a committed doorway passage
     door_done: jnp.ndarray
     key: jnp.ndarray
+    fault: jnp.ndarray  # the decision's own output was non-finite (a learned head's logits); latched
 
 
 def _stop_distance_table() -> np.ndarray:
@@ -79,6 +80,7 @@ def _stop_distance_table() -> np.ndarray:
 
 class NavilaProcedural:
     name = "navila-procedural"
+    world = "navigation"
 
     def __init__(self, config: NavilaConfig = NavilaConfig()):
         self.config = config
@@ -107,7 +109,7 @@ class NavilaProcedural:
         return NavilaState(count=z(K, N_CODES), bearing=z(K, N_CODES), near=z(K, N_CODES) + C.CAMERA_RANGE,
                            ahead=z(K), length=z(d=jnp.int32), action=z(d=jnp.int32),
                            remaining=z(d=jnp.int32), stopped=z(d=bool), door_moves=z(d=jnp.int32),
-                           door_done=z(d=bool), key=keys)
+                           door_done=z(d=bool), key=keys, fault=z(d=bool))
 
     # ---- pure JAX ----------------------------------------------------------------------------
     def features(self, frames: B.Frames):
@@ -143,7 +145,7 @@ class NavilaProcedural:
             door_moves=jnp.where(reset, 0, state.door_moves), door_done=state.door_done & ~reset)
         decide = (state.remaining <= 0) & ~state.stopped
         key, k_noise, k_pick = jax.vmap(lambda k: jax.random.split(k, 3))(state.key).transpose(1, 0, 2)
-        new_action, door_moves, door_done = jax.vmap(self._choose)(
+        new_action, door_moves, door_done, ok = jax.vmap(self._choose)(
             state.count, state.bearing, state.near, state.ahead, state.length, context.n_frames,
             query["verb"], query["code"], query["turn"], state.door_moves, state.door_done, k_noise, k_pick)
         action = jnp.where(decide, new_action, jnp.where(state.stopped, B.STOP, state.action))
@@ -152,12 +154,13 @@ class NavilaProcedural:
             action=action, remaining=remaining, key=key,
             stopped=state.stopped | (decide & (new_action == B.STOP)),
             door_moves=jnp.where(decide, door_moves, state.door_moves),
-            door_done=jnp.where(decide, door_done, state.door_done))
+            door_done=jnp.where(decide, door_done, state.door_done), fault=state.fault | (decide & ~ok))
         return state, action
 
     def _choose(self, count, bearing, near, ahead, length, n_frames, verb, code, turn,
                 door_moves, door_done, k_noise, k_pick):
-        """One instance's next action from its buffer (K frames, newest first) and instruction."""
+        """One instance's next action from its buffer (K frames, newest first) and instruction, and
+        whether the output it came from was finite (always, here: a learned head overrides this)."""
         cfg = self.config
         K = cfg.buffer
         valid_frame = jnp.arange(K) < jnp.minimum(length, jnp.clip(n_frames, 1, K))
@@ -202,4 +205,4 @@ class NavilaProcedural:
         noisy = jax.random.uniform(k_noise) < cfg.noise
         random_turn = jnp.asarray([B.LEFT15, B.RIGHT15, B.LEFT30, B.RIGHT30])[jax.random.randint(k_pick, (), 0, 4)]
         action = jnp.where(noisy & (action != B.STOP) & ~passing & ~commit, random_turn, action)
-        return action, door_moves, door_done_new
+        return action, door_moves, door_done_new, jnp.bool_(True)

@@ -48,6 +48,7 @@ class Run:
         (and, where outs[name] is set, results.json + evidence/ there)."""
         from adahvla_jax.engine import Item, run_batch
         from adahvla_jax.evidence import EvidenceLog
+        from adahvla_jax.heads import describe_executor
         from adahvla_jax.progress import bar
         from adahvla_jax.summary import summarize
         from harness.sandbox import revision_digest
@@ -83,7 +84,8 @@ class Run:
             results.update({"suite": self.suite["version"], "world": self.world.name, "split": cfg.split,
                             "harness": name, "harness_path": str(candidates[name]),
                             "harness_digest": digests[name], "wall_seconds": round(wall, 2),
-                            "batch": len(items), "config": to_json(cfg)})
+                            "batch": len(items), "config": to_json(cfg),
+                            "executor": describe_executor(executor_name(cfg, self.world), self.executor)})
             if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
                 results["reasoner_calls"] = calls.summary()
             if outs.get(name):
@@ -97,7 +99,6 @@ class Run:
 
 def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run:
     """Resolve a config: its world, suite and split, executor and reasoner (errors name the input)."""
-    from adahvla_jax.registry import make_executor
     world = world_of(cfg.env.suite)
     cfg = replace(cfg, env=with_camera(cfg.env, world))
     suite = load_suite(cfg.env.suite)
@@ -106,9 +107,8 @@ def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run
     if cfg.rollout.repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {cfg.rollout.repeats}")
     harness_options(cfg.harness.ablate)  # an unknown ablation fails here, before anything is built
-    name = executor_name(cfg, world)
-    kwargs = load(world.executor_kwargs)(name, cfg) if world.executor_kwargs else {}
-    executor = make_executor(name, **kwargs)
+    from adahvla_jax.heads import build_executor
+    executor = build_executor(cfg, world, executor_name(cfg, world))
     return Run(cfg, world, suite, executor, reasoner or make_reasoner(cfg, world, api_key))
 
 

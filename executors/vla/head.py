@@ -18,7 +18,8 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from executors.arena_procedural import LEVELS, ArenaConfig, ArenaProcedural
+from executors.arena_procedural import LEVELS, ArenaConfig
+from executors.flax_arm_head import FlaxArmHead
 from executors.vla.model import TinyVLA, apply
 
 SHIPPED = Path(__file__).resolve().parent / "params" / "tiny_vla"
@@ -44,19 +45,23 @@ def restore(path: Path | str) -> tuple[dict, dict]:
     return jax.tree_util.tree_map(jnp.asarray, params), meta
 
 
-class TinyVLAExecutor(ArenaProcedural):
-    def __init__(self, params: dict, meta: dict, config: ArenaConfig | None = None):
-        super().__init__(config or LEVELS["high"])
-        self.params, self.meta = params, meta
-        self.module = TinyVLA(tuple(meta["hidden"]))
-        self.name = f"arena-tiny-vla@{meta['digest'][:12]}"
+class TinyVLAExecutor(FlaxArmHead):
+    def __init__(self, params: dict, meta: dict, config: ArenaConfig | None = None,
+                 checkpoint: str | Path | None = None):
+        super().__init__(TinyVLA(tuple(meta["hidden"])), params, f"arena-tiny-vla@{meta['digest'][:12]}",
+                         config or LEVELS["high"], checkpoint)
+        self.meta = meta
 
-    def motor(self, feats, action):
+    def head(self, feats):
         return apply(self.module, self.params, feats)
+
+    def describe(self) -> dict:
+        return {**super().describe(), "checkpoint_digest": self.meta["digest"]}
 
 
 def load(checkpoint: str | Path = SHIPPED, config: ArenaConfig | None = None) -> TinyVLAExecutor:
-    """The registry's factory (``arena-tiny-vla``): the shipped checkpoint unless one is given."""
+    """The registry's factory (``arena-tiny-vla``): the shipped checkpoint unless one is given, and
+    the world's executor ``config`` (its camera)."""
     params, meta = restore(checkpoint)
     meta = {**meta, "digest": checkpoint_digest(Path(checkpoint) / "checkpoint")}
-    return TinyVLAExecutor(params, meta, config)
+    return TinyVLAExecutor(params, meta, config, Path(checkpoint).resolve())

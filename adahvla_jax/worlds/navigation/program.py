@@ -68,6 +68,7 @@ class NavWorld:
         """One segment; returns (carry, finite [B], per-instance evidence (actions, poses))."""
         carry, bd = self.segment.run(carry, query, ctx, active)
         self.seg, self.depth, self.gid = bd.segmentation, bd.depth, bd.gid
+        self.executor_fault = bd.executor_fault  # the engine's failure reason for those
         stopped = np.asarray(jax.device_get(carry[1].stopped))
         records = {}
         for b in np.flatnonzero(active & bd.finite):

@@ -8,8 +8,9 @@ a mid-level action, and the locomotion layer turns its command into actuator con
   stepping the batch over threads.
 
 Compiled programs are cached per (body, camera, executor, locomotion, backend, batch size); the
-batched model and the segmentation table are arguments, so neither another batch of instances nor
-another harness revision (which only changes query/context arrays) recompiles.
+batched model, the segmentation table and the executor's weights are arguments, so neither another
+batch of instances, another harness revision (which only changes query/context arrays) nor another
+checkpoint of the same head recompiles (adahvla_jax.worlds.executor_io).
 """
 
 from __future__ import annotations
@@ -20,16 +21,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
-from executors.base import Frames, command
+from executors.base import ACTIONS, Frames, command
+
+ACTION = ActionSpec((), len(ACTIONS), "an index into executors.base.ACTIONS")
 
 
 @dataclass
 class Boundary:
     """What the host gets at a decision boundary (numpy): per-tick actions [T, B], poses after
-    each tick [T, B, 3], the boundary frame, and which instances have finite physics."""
+    each tick [T, B, 3], the boundary frame, which instances are finite (physics and executor
+    output) and which of them the executor's output failed."""
 
     actions: np.ndarray
     poses: np.ndarray
@@ -37,23 +42,25 @@ class Boundary:
     depth: np.ndarray
     gid: np.ndarray
     finite: np.ndarray
+    executor_fault: np.ndarray
 
 
 def _program_key(env, executor, loco):
     c = env.config
     return (c.backend, c.body, c.width, c.height, env.batch, env.nsub, env.steps_per_tick,
-            executor.name, getattr(executor, "config", None), loco.name)
+            *executor_key(executor), loco.name)
 
 
 def _mjx_program(env, executor, loco):
     physics = env.physics  # used for its static parts only (camera, model axes)
 
-    def segment(model, seg_table, data, es, frame, query, ctx, active):
+    def segment(model, seg_table, data, es, frame, query, ctx, active, params):
         TRACES["count"] += 1
 
         def tick(carry, t):
             data, es, seg, depth = carry
-            es, action = executor.act(es, Frames(seg, depth), query, first_tick_only(ctx, t), t)
+            es, action, fault = checked_act(executor, params, ACTION, es, Frames(seg, depth), query,
+                                            first_tick_only(ctx, t), t)
             cmd = command(action) * active[:, None]
 
             def control(d, _):
@@ -61,20 +68,20 @@ def _mjx_program(env, executor, loco):
                 return physics.step(model, d, u, env.nsub), None
             data, _ = jax.lax.scan(control, data, None, length=env.steps_per_tick)
             seg, depth, gid = env.frames_jax(model, data, seg_table)
-            return (data, es, seg, depth), (action, env.pose2d(data.qpos), gid)
+            return (data, es, seg, depth), (action, env.pose2d(data.qpos), gid, fault)
 
         seg0, depth0, _ = frame
-        (data, es, seg, depth), (actions, poses, gids) = jax.lax.scan(
+        (data, es, seg, depth), (actions, poses, gids, faults) = jax.lax.scan(
             tick, (data, es, seg0, depth0), jnp.arange(C.TICKS_PER_DECISION))
-        return data, es, (seg, depth, gids[-1]), actions, poses, sane(data.qpos, data.qvel, jnp)
+        return data, es, (seg, depth, gids[-1]), actions, poses, (sane(data.qpos, data.qvel, jnp), faults.any(0))
 
     return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
 
 def _c_program(env, executor, loco):
-    def act(es, seg, depth, query, ctx):
+    def act(es, seg, depth, query, ctx, params):
         TRACES["count"] += 1
-        return executor.act(es, Frames(seg, depth), query, ctx)
+        return checked_act(executor, params, ACTION, es, Frames(seg, depth), query, ctx, 0)
 
     def ctrl(cmd, qpos, qvel):
         TRACES["count"] += 1
@@ -87,22 +94,24 @@ class MjxSegment(MjxPlacement):
         self.env, self.executor = env, executor
         self._run, self._frame, self._init = cached(_mjx_program, _program_key, env, executor, loco)
         self.place_model()
+        self.params = place_params(executor, self.mesh)
 
     def run(self, carry, query, ctx, active):
         # inputs in one canonical placement every call (outputs may come back placed otherwise),
         # so the program compiles once; a no-op on one device
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
-        data, es, frame, actions, poses, finite = self._run(
-            self.model, self.seg_table, data, es, frame, query, ctx, active)
-        actions, poses, (seg, depth, gid), finite = jax.device_get((actions, poses, frame, finite))
-        return (data, es, frame), Boundary(np.asarray(actions), np.asarray(poses), np.asarray(seg),
-                                           np.asarray(depth), np.asarray(gid), np.asarray(finite))
+        data, es, frame, actions, poses, (sane_, fault) = self._run(
+            self.model, self.seg_table, data, es, frame, query, ctx, active, self.params)
+        actions, poses, (seg, depth, gid), sane_, fault = (
+            np.asarray(x) for x in jax.device_get((actions, poses, frame, sane_, fault)))
+        return (data, es, frame), Boundary(actions, poses, seg, depth, gid, sane_ & ~fault, fault)
 
 
 class CSegment:
     def __init__(self, env, executor, loco):
         self.env, self.executor, self.loco = env, executor, loco
         self._act, self._ctrl = cached(_c_program, _program_key, env, executor, loco)
+        self.params = place_params(executor)
 
     def init(self, seed):
         return c_init(self.env, self.executor, seed)
@@ -110,9 +119,10 @@ class CSegment:
     def run(self, carry, query, ctx, active):
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
-        actions, poses = [], []
+        actions, poses, fault = [], [], np.zeros(env.batch, bool)
         for t in range(C.TICKS_PER_DECISION):
-            es, action = self._act(es, seg, depth, query, first_tick_only(ctx, t))
+            es, action, f = self._act(es, seg, depth, query, first_tick_only(ctx, t), self.params)
+            fault |= np.asarray(f)
             cmd = np.asarray(command(action)) * active[:, None]
             if getattr(self.loco, "open_loop", False):  # ctrl depends on the command only: one call a tick
                 u = np.asarray(self._ctrl(cmd, phys.qpos(state), phys.qvel(state)))
@@ -124,9 +134,9 @@ class CSegment:
             seg, depth, gid = env.frames_host(state, active)
             actions.append(np.asarray(action))
             poses.append(np.asarray(env.pose2d(phys.qpos(state))))
-        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state))
+        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state)) & ~fault
         return (state, es, (seg, depth, gid)), Boundary(np.stack(actions), np.stack(poses), seg, depth,
-                                                        gid, finite)
+                                                        gid, finite, fault)
 
 
 def make_segment(env, executor, loco):

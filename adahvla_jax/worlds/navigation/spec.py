@@ -24,11 +24,11 @@ def openai(cfg, seed: int, api_key, prompts: str = "navigation"):
 
 
 def executor_kwargs(name: str, cfg) -> dict:
-    """The built-in stand-in sees the world's camera: give it its resolution."""
-    if name != "navila-procedural":
-        return {}
+    """The executor config at the world's camera, for the stand-in and for any navigation head
+    (executors.flax_head.FlaxHead); only the stand-in draws its random turns."""
     from executors.navila_procedural import NavilaConfig
-    return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=cfg.executor.noise)}
+    noise = cfg.executor.noise if name == "navila-procedural" else 0.0
+    return {"config": NavilaConfig(width=cfg.env.width, height=cfg.env.height, noise=noise)}
 
 
 def plot(out, suite: dict, results: dict) -> None:

@@ -75,6 +75,7 @@ class ArmWorld:
     def run(self, carry, query, ctx, active):
         carry, bd = self.segment.run(carry, query, ctx, active)
         self.seg, self.depth, self.gid = bd.segmentation, bd.depth, bd.gid
+        self.executor_fault = bd.executor_fault  # the engine's failure reason for those
         ok = active & bd.finite
         self.qpos[ok] = bd.qpos[ok]
         self._latch(ok)

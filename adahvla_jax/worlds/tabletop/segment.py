@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
 from envs_mjx.physics import sane
@@ -28,12 +29,14 @@ from executors.base import Frames
 
 TICKS = C.DECISION_STEPS // C.TICK_STEPS
 PROPRIO = 9  # 7 arm joints, 2 finger slides (the first qpos entries)
+ACTION = ActionSpec((7,), 0, "end-effector delta (3 position, 3 rotation) and gripper, per instance")
 
 
 @dataclass
 class ArmBoundary:
     """Host copy at a boundary: the running skill per tick [T, B], end effector (x, y, z, finger
-    gap) after each tick [T, B, 4], the boundary frame, qpos [B, nq], executor flags, finite [B]."""
+    gap) after each tick [T, B, 4], the boundary frame, qpos [B, nq], executor flags, finite [B]
+    (physics and executor output) and executor_fault [B] (the executor's output failed)."""
 
     skills: np.ndarray
     poses: np.ndarray
@@ -44,12 +47,13 @@ class ArmBoundary:
     stopped: np.ndarray
     failed: np.ndarray
     finite: np.ndarray
+    executor_fault: np.ndarray
 
 
 def _key(env, executor, ik):
     c = env.config
-    return ("arm", c.backend, c.camera, c.width, c.height, env.batch, env.nsub, executor.name,
-            getattr(executor, "config", None), ik.name)
+    return ("arm", c.backend, c.camera, c.width, c.height, env.batch, env.nsub, *executor_key(executor),
+            ik.name)
 
 
 def ee_pose(qpos):
@@ -62,7 +66,7 @@ def ee_pose(qpos):
 def _mjx_program(env, executor, ik):
     physics = env.physics
 
-    def segment(model, seg_table, data, es, frame, query, ctx, active):
+    def segment(model, seg_table, data, es, frame, query, ctx, active, params):
         TRACES["count"] += 1
 
         def tick(carry, k):
@@ -70,28 +74,31 @@ def _mjx_program(env, executor, ik):
 
             def control(c, j):
                 d, es = c
-                es, action = executor.act(es, Frames(seg, depth, d.qpos[:, :PROPRIO], j == 0), query,
-                                          first_tick_only(ctx, k * C.TICK_STEPS + j), k)
+                es, action, fault = checked_act(executor, params, ACTION, es,
+                                                Frames(seg, depth, d.qpos[:, :PROPRIO], j == 0), query,
+                                                first_tick_only(ctx, k * C.TICK_STEPS + j), k)
                 u = ik.ctrl(action, d.qpos, d.qvel)
                 # finished instances step on (cheaper than masking): the host keeps their state
                 # from the boundary at which they finished
-                return (physics.step(model, d, u, env.nsub), es), None
-            (data, es), _ = jax.lax.scan(control, (data, es), jnp.arange(C.TICK_STEPS))
+                return (physics.step(model, d, u, env.nsub), es), fault
+            (data, es), faults = jax.lax.scan(control, (data, es), jnp.arange(C.TICK_STEPS))
             seg, depth, gid = env.frames_jax(model, data, seg_table)
-            return (data, es, seg, depth), (es.skill.skill, ee_pose(data.qpos), gid)
+            return (data, es, seg, depth), (es.skill.skill, ee_pose(data.qpos), gid, faults.any(0))
 
         seg0, depth0, _ = frame
-        (data, es, seg, depth), (sk, poses, gids) = jax.lax.scan(tick, (data, es, seg0, depth0), jnp.arange(TICKS))
-        return data, es, (seg, depth, gids[-1]), sk, poses, sane(data.qpos, data.qvel, jnp)
+        (data, es, seg, depth), (sk, poses, gids, faults) = jax.lax.scan(tick, (data, es, seg0, depth0),
+                                                                         jnp.arange(TICKS))
+        return data, es, (seg, depth, gids[-1]), sk, poses, (sane(data.qpos, data.qvel, jnp), faults.any(0))
 
     return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
 
 
 def _c_program(env, executor, ik):
-    def control(es, seg, depth, qpos, qvel, query, ctx, fresh):
+    def control(es, seg, depth, qpos, qvel, query, ctx, fresh, params):
         TRACES["count"] += 1
-        es, action = executor.act(es, Frames(seg, depth, qpos[:, :PROPRIO], fresh), query, ctx)
-        return es, ik.ctrl(action, qpos, qvel)
+        es, action, fault = checked_act(executor, params, ACTION, es, Frames(seg, depth, qpos[:, :PROPRIO], fresh),
+                                        query, ctx, 0)
+        return es, ik.ctrl(action, qpos, qvel), fault
 
     def ee(qpos):
         TRACES["count"] += 1
@@ -104,20 +111,22 @@ class MjxArmSegment(MjxPlacement):
         self.env, self.executor = env, executor
         self._run, self._frame, self._init = cached(_mjx_program, _key, env, executor, ik)
         self.place_model()
+        self.params = place_params(executor, self.mesh)
 
     def run(self, carry, query, ctx, active):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
-        data, es, frame, sk, poses, finite = self._run(self.model, self.seg_table, data, es, frame, query, ctx, active)
-        sk, poses, (seg, depth, gid), qpos, stopped, failed, finite = jax.device_get(
-            (sk, poses, frame, data.qpos, es.stopped, es.failed, finite))
-        return (data, es, frame), ArmBoundary(*(np.asarray(x) for x in (sk, poses, seg, depth, gid, qpos, stopped,
-                                                                         failed, finite)))
+        data, es, frame, sk, poses, (sane_, fault) = self._run(self.model, self.seg_table, data, es, frame, query,
+                                                               ctx, active, self.params)
+        sk, poses, (seg, depth, gid), qpos, stopped, failed, sane_, fault = (np.asarray(x) for x in jax.device_get(
+            (sk, poses, frame, data.qpos, es.stopped, es.failed, sane_, fault)))
+        return (data, es, frame), ArmBoundary(sk, poses, seg, depth, gid, qpos, stopped, failed, sane_ & ~fault, fault)
 
 
 class CArmSegment:
     def __init__(self, env, executor, ik):
         self.env, self.executor = env, executor
         self._control, self._ee = cached(_c_program, _key, env, executor, ik)
+        self.params = place_params(executor)
 
     def init(self, seed):
         return c_init(self.env, self.executor, seed)
@@ -125,20 +134,21 @@ class CArmSegment:
     def run(self, carry, query, ctx, active):
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
-        skills, poses = [], []
+        skills, poses, fault = [], [], np.zeros(env.batch, bool)
         for k in range(TICKS):
             for j in range(C.TICK_STEPS):
-                es, u = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
-                                      first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0))
+                es, u, f = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
+                                         first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0), self.params)
+                fault |= np.asarray(f)
                 state = phys.step(state, np.asarray(u), env.nsub, active)
             seg, depth, gid = env.frames_host(state, active)
             skills.append(np.asarray(es.skill.skill))
             poses.append(np.asarray(self._ee(phys.qpos(state))))
         qpos = np.array(phys.qpos(state))
-        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state))
+        finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state)) & ~fault
         stopped, failed = (np.asarray(x) for x in jax.device_get((es.stopped, es.failed)))
         return (state, es, (seg, depth, gid)), ArmBoundary(np.stack(skills), np.stack(poses), seg, depth, gid,
-                                                           qpos, stopped, failed, finite)
+                                                           qpos, stopped, failed, finite, fault)
 
 
 def make_arm_segment(env, executor, ik):

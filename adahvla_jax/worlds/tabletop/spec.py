@@ -21,13 +21,13 @@ def perceiving(cfg, seed: int, api_key):
 
 
 def executor_kwargs(name: str, cfg) -> dict:
-    """The procedural stand-ins (and the tiny head's skill program) see the world's camera."""
+    """The executor config at the world's camera: a stand-in's own level; the tiny VLA head and any
+    plugged table-top head (executors.flax_arm_head.FlaxArmHead) run the high level's skill program."""
     from dataclasses import replace
     from executors.arena_procedural import LEVELS
-    level = "high" if name == "arena-tiny-vla" else name.removeprefix("arena-procedural-")
-    if level not in LEVELS:
-        return {}
-    return {"config": replace(LEVELS[level], width=cfg.env.width, height=cfg.env.height)}
+    level = name.removeprefix("arena-procedural-")
+    return {"config": replace(LEVELS[level if level in LEVELS else "high"], width=cfg.env.width,
+                              height=cfg.env.height)}
 
 
 def max_decisions(suite: dict) -> int:

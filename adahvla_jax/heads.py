@@ -1,0 +1,109 @@
+"""Building the executor a run names, with what its world tells it, and recording what ran.
+
+A factory (a registered name or an unregistered "module:attr", a class or a function) is called
+with the world's keywords that its signature names (all of them where it takes ``**kw``):
+
+- ``world``: the world's name ("navigation", "tabletop"); ``suite``: the suite's name;
+- ``width``, ``height``: the camera resolution the executor's frames will have;
+- ``config``: the world's executor config at that camera (navigation: NavilaConfig, table top:
+  ArenaConfig; what executors.flax_head.FlaxHead / executors.flax_arm_head.FlaxArmHead take);
+- ``checkpoint``: the ``--checkpoint`` path, only when one is given (a factory that names no
+  ``checkpoint`` then gets an error).
+
+Anything that goes wrong while loading is one error naming the executor (and the path, where one
+is at fault): ValueError, FileNotFoundError or ImportError, what the CLI reports in a line.
+"""
+
+from __future__ import annotations
+
+import inspect
+from typing import Any
+
+from adahvla_jax.worlds import World, load
+
+
+def canonical(spec: str) -> str:
+    """A "module:attr" that a registered name points to is that name (its world's hooks know it)."""
+    from adahvla_jax.registry import known_executors
+    if ":" in spec:
+        for name, target in known_executors().items():
+            if target == spec:
+                return name
+    return spec
+
+
+def world_keywords(cfg, world: World, name: str) -> dict:
+    kw = {"world": world.name, "suite": cfg.env.suite, "width": cfg.env.width, "height": cfg.env.height}
+    if world.executor_kwargs:
+        kw.update(load(world.executor_kwargs)(name, cfg))
+    if cfg.executor.checkpoint:
+        kw["checkpoint"] = cfg.executor.checkpoint
+    return kw
+
+
+def accepted(factory, kwargs: dict) -> dict:
+    """The keywords the factory's signature names (all of them where it takes **kw)."""
+    try:
+        params = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # no signature to read (a builtin): give it nothing extra
+        return {}
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return dict(kwargs)
+    names = {p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+    return {k: v for k, v in kwargs.items() if k in names}
+
+
+def build_executor(cfg, world: World, spec: str) -> Any:
+    """The executor named by spec (registered name or module:attr), built for cfg's world and camera."""
+    from adahvla_jax.registry import known_executors
+    from adahvla_jax.worlds import unknown
+    name = canonical(spec)
+    known = known_executors()
+    target = known.get(name, name)
+    if ":" not in target:
+        raise unknown("executor (or module:attr)", name, known)
+    try:
+        factory = load(target)
+    except AttributeError as e:
+        raise ImportError(f"executor {spec!r}: {target} names nothing importable: {e}") from None
+    kwargs = world_keywords(cfg, world, name)
+    given = accepted(factory, kwargs)
+    if "checkpoint" in kwargs and "checkpoint" not in given:
+        raise ValueError(f"executor {spec!r}: --checkpoint given, but its factory {target} takes no checkpoint")
+    try:
+        executor = factory(**given)
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"executor {spec!r}: {e}") from None
+    except Exception as e:  # noqa: BLE001 - a user's factory may raise anything; say whose it was
+        raise ValueError(f"executor {spec!r}: its factory {target} raised {type(e).__name__}: {e}") from None
+    check_executor(executor, spec, world, cfg)
+    return executor
+
+
+def check_executor(executor, spec: str, world: World, cfg) -> None:
+    """What a built executor must have, checked before any rollout."""
+    missing = [m for m in ("name", "encode", "init", "act") if not hasattr(executor, m)]
+    if missing:
+        raise ValueError(f"executor {spec!r}: its factory returned a {type(executor).__name__} without "
+                         f"{', '.join(missing)} (see executors.base.Executor)")
+    made_for = getattr(executor, "world", None)
+    if made_for is not None and made_for != world.name:
+        raise ValueError(f"executor {spec!r} is a {made_for} executor; suite {cfg.env.suite} is of the "
+                         f"{world.name} world")
+    c = getattr(executor, "config", None)
+    if hasattr(c, "width") and hasattr(c, "height") and (c.width, c.height) != (cfg.env.width, cfg.env.height):
+        raise ValueError(f"executor {spec!r} was built for a {c.width}x{c.height} camera, but the world's camera "
+                         f"is {cfg.env.width}x{cfg.env.height}: let its factory take `config` (or width and "
+                         f"height) and build the executor with it (adahvla_jax.heads)")
+
+
+def describe_executor(spec: str, executor) -> dict:
+    """What results.json records of the executor: spec, name, its own describe(), weights' digest."""
+    from executors.weights import params_digest
+    record = {"spec": spec, "name": executor.name, "class": f"{type(executor).__module__}:{type(executor).__qualname__}"}
+    if hasattr(executor, "describe"):
+        record.update(executor.describe())
+    params = getattr(executor, "params", None)
+    if params is not None:
+        record["digest"] = params_digest(params)
+    return record
