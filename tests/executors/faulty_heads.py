@@ -1,0 +1,44 @@
+"""Heads that go wrong in the ways a plugged head can, for tests/executors/test_head_faults.py."""
+
+from __future__ import annotations
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from executors.flax_head import FlaxHead, input_size
+from executors.navila_procedural import MAX_CLAUSES, VERBS, NavilaConfig
+
+
+class Head(nn.Module):
+    """One Dense layer to ``out`` (per instance); NaN logits where the first clause's verb is
+    ``nan_verb`` (an index into VERBS; -1: never)."""
+
+    out: tuple = (10,)
+    nan_verb: int = -1
+
+    @nn.compact
+    def __call__(self, x):
+        y = nn.Dense(int(np.prod(self.out)))(x).reshape(self.out)
+        if self.nan_verb >= 0:
+            first_verb = x[x.shape[0] - MAX_CLAUSES * len(VERBS) + self.nan_verb]
+            y = jnp.where(first_verb > 0.5, jnp.nan, y)
+        return y
+
+
+def params(module: Head, seed: int = 0, buffer: int = 8):
+    return module.init(jax.random.PRNGKey(seed), jnp.zeros(input_size(buffer)))
+
+
+def make_raising(config: NavilaConfig = NavilaConfig()):
+    raise RuntimeError("the converted weights do not match this module")
+
+
+def make_fixed_camera():
+    """Ignores the world's keywords: built for the default 40x30 camera whatever the world's is."""
+    return FlaxHead(Head(), params(Head()), name="fixed-camera-head")
+
+
+def make_no_checkpoint(config: NavilaConfig = NavilaConfig(noise=0.0)):
+    return FlaxHead(Head(), params(Head()), name="no-checkpoint-head", config=config)
