@@ -82,7 +82,7 @@ def build_executor(cfg, world: World, spec: str) -> Any:
 
 def check_executor(executor, spec: str, world: World, cfg) -> None:
     """What a built executor must have, checked before any rollout."""
-    missing = [m for m in ("name", "encode", "init", "act") if not hasattr(executor, m)]
+    missing = [m for m in ("name", "encode") if not hasattr(executor, m)]  # what the engine calls
     if missing:
         raise ValueError(f"executor {spec!r}: its factory returned a {type(executor).__name__} without "
                          f"{', '.join(missing)} (see executors.base.Executor)")

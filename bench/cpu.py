@@ -39,7 +39,7 @@ def timed_segment(seg, carry, query, ctx, active):
     t0 = now()
     for t in range(C.TICKS_PER_DECISION):
         a = now()
-        es, action = seg._act(es, sg, depth, query, first_tick_only(ctx, t))
+        es, action, _ = seg._act(es, sg, depth, query, first_tick_only(ctx, t), seg.params)
         action = np.asarray(action)  # waits for the jitted act
         b = now()
         cmd = np.asarray(command(action)) * active[:, None]

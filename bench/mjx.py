@@ -106,7 +106,7 @@ def measure(setup: Setup, reps: int = 5, nseg: int = 3) -> dict:
         t = now()
         data, es, frame = place((data, es, frame))
         data, es, frame, actions, poses, finite = _block(seg._run(seg.model, seg.seg_table, data, es, frame,
-                                                                  q, ctx, active))
+                                                                  q, ctx, active, seg.params))
         dev.append(now() - t)
         t = now()
         jax.device_get((actions, poses, frame, finite))

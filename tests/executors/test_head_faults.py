@@ -4,6 +4,9 @@ checkpoints of one head in one process each run on their own weights, the camera
 
 import json
 
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -12,9 +15,15 @@ from adahvla_jax.config import EnvConfig, EvalConfig, ExecutorConfig, HarnessCon
 from adahvla_jax.engine import Item, run_batch
 from adahvla_jax.evaluate import build_run
 from adahvla_jax.worlds import get_world, load_suite, programs
+from adahvla_jax.worlds.executor_io import checked_act
+from adahvla_jax.worlds.navigation.segment import ACTION as NAV_ACTION
+from adahvla_jax.worlds.tabletop.segment import ACTION as ARM_ACTION
 from examples.tiny_head import init_params
+from executors.base import Frames
+from executors.flax_arm_head import FlaxArmHead
 from executors.flax_head import FlaxHead, save_params
 from executors.navila_procedural import NavilaConfig
+from executors.skills import N_FEATURES
 from harness.reasoners.grounded import GroundedReasoner
 from harness.sandbox import revision_digest
 from tests.executors.faulty_heads import Head, params
@@ -140,3 +149,32 @@ def test_the_shipped_table_top_head_by_module_attr_gets_the_camera_and_a_navigat
                                          r"executor; suite arena-lh-l1 is of the tabletop world"):
         build_run(EvalConfig(env=env, executor=ExecutorConfig(name="tests.executors.faulty_heads:make_fixed_camera"),
                              split="adapt", limit=1))
+
+
+class _Arm(nn.Module):
+    out: int = 7
+
+    @nn.compact
+    def __call__(self, x):
+        return nn.Dense(self.out)(x)
+
+
+def test_table_top_head_output_is_checked_at_trace_time_and_per_instance():
+    feats = jnp.zeros((3, N_FEATURES))
+    good = FlaxArmHead(_Arm(), _Arm().init(jax.random.PRNGKey(0), feats[0]), name="arm-head")
+    assert good.motor(feats, None).shape == (3, 7) and good.world == "tabletop"
+    bad = FlaxArmHead(_Arm(6), _Arm(6).init(jax.random.PRNGKey(0), feats[0]), name="arm-head")
+    with pytest.raises(ValueError, match=r"head 'arm-head' returned \(3, 6\) float32 .* expected \(3, 7\) float"):
+        jax.jit(bad.motor)(feats, None)
+
+    class Emits:  # whatever act returns, the segment's check sees it: NaN in instance 1 only
+        name, params = "emits", None
+
+        def act(self, es, frames, query, ctx, t):
+            return es, jnp.ones((3, 7)).at[1, 4].set(jnp.nan)
+    frames = Frames(jnp.zeros((3, 4, 4), jnp.int16), jnp.zeros((3, 4, 4)))
+    _, action, fault = jax.jit(lambda f: checked_act(Emits(), None, ARM_ACTION, None, f, {}, None, 0))(frames)
+    assert fault.tolist() == [False, True, False] and np.asarray(action)[1].tolist() == [0.0] * 7
+    assert np.isfinite(np.asarray(action)).all()
+    with pytest.raises(ValueError, match=r"executor 'emits' returned actions \(3, 7\) float32; expected \(3,\) int"):
+        checked_act(Emits(), None, NAV_ACTION, None, frames, {}, None, 0)

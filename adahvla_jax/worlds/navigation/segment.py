@@ -102,8 +102,8 @@ class MjxSegment(MjxPlacement):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, actions, poses, (sane_, fault) = self._run(
             self.model, self.seg_table, data, es, frame, query, ctx, active, self.params)
-        actions, poses, (seg, depth, gid), sane_, fault = (
-            np.asarray(x) for x in jax.device_get((actions, poses, frame, sane_, fault)))
+        actions, poses, seg, depth, gid, sane_, fault = (
+            np.asarray(x) for x in jax.device_get((actions, poses, *frame, sane_, fault)))
         return (data, es, frame), Boundary(actions, poses, seg, depth, gid, sane_ & ~fault, fault)
 
 

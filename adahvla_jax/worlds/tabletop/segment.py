@@ -117,8 +117,8 @@ class MjxArmSegment(MjxPlacement):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, sk, poses, (sane_, fault) = self._run(self.model, self.seg_table, data, es, frame, query,
                                                                ctx, active, self.params)
-        sk, poses, (seg, depth, gid), qpos, stopped, failed, sane_, fault = (np.asarray(x) for x in jax.device_get(
-            (sk, poses, frame, data.qpos, es.stopped, es.failed, sane_, fault)))
+        sk, poses, seg, depth, gid, qpos, stopped, failed, sane_, fault = (np.asarray(x) for x in jax.device_get(
+            (sk, poses, *frame, data.qpos, es.stopped, es.failed, sane_, fault)))
         return (data, es, frame), ArmBoundary(sk, poses, seg, depth, gid, qpos, stopped, failed, sane_ & ~fault, fault)
 
 
