@@ -100,7 +100,8 @@ def check_executor(executor, spec: str, world: World, cfg) -> None:
 def describe_executor(spec: str, executor) -> dict:
     """What results.json records of the executor: spec, name, its own describe(), weights' digest."""
     from executors.weights import params_digest
-    record = {"spec": spec, "name": executor.name, "class": f"{type(executor).__module__}:{type(executor).__qualname__}"}
+    cls = type(executor)
+    record = {"spec": spec, "name": executor.name, "class": f"{cls.__module__}:{cls.__qualname__}"}
     if hasattr(executor, "describe"):
         record.update(executor.describe())
     params = getattr(executor, "params", None)

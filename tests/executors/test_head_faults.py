@@ -88,7 +88,8 @@ def test_missing_checkpoint_is_one_line_naming_the_head_and_path(capsys, tmp_pat
     missing = tmp_path / "no_such_ckpt"
     err = cli_error(capsys, "--executor", "examples.tiny_head:make", "--checkpoint", str(missing))
     assert err == f"error: executor 'examples.tiny_head:make': no orbax checkpoint at {missing}"
-    err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:make_no_checkpoint", "--checkpoint", str(missing))
+    err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:make_no_checkpoint",
+                    "--checkpoint", str(missing))
     assert "takes no checkpoint" in err
     err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:no_such_factory")
     assert "tests.executors.faulty_heads:no_such_factory" in err
@@ -138,7 +139,8 @@ def test_the_world_camera_reaches_the_head_or_the_mismatch_is_named():
 
 def test_the_shipped_table_top_head_by_module_attr_gets_the_camera_and_a_navigation_head_is_refused(tmp_path):
     env = EnvConfig(suite="arena-lh-l1", backend="mujoco", width=CAMERA[0], height=CAMERA[1])
-    run = build_run(EvalConfig(env=env, executor=ExecutorConfig(name="executors.vla.head:load"), split="adapt", limit=1))
+    run = build_run(EvalConfig(env=env, executor=ExecutorConfig(name="executors.vla.head:load"), split="adapt",
+                               limit=1))
     assert (run.executor.config.width, run.executor.config.height, run.executor.config.level) == (*CAMERA, "high")
     ckpt = save_params(init_params(seed=1), tmp_path / "ckpt")
     with pytest.raises(ValueError, match=r"executor 'examples.tiny_head:make': its factory .* raised TypeError: head "
