@@ -81,6 +81,7 @@ class NavilaState:
     key: jnp.ndarray
     ordered: jnp.ndarray  # [B] bool: this instance follows its clauses in order (drawn at init)
     clause: jnp.ndarray  # [B] int32: with ordered, the clause it is on (first target clause >= it)
+    fault: jnp.ndarray  # the decision's own output was non-finite (a learned head's logits); latched
 
 
 def _stop_distance_table() -> np.ndarray:
@@ -93,6 +94,7 @@ def _stop_distance_table() -> np.ndarray:
 
 class NavilaProcedural:
     name = "navila-procedural"
+    world = "navigation"
 
     def __init__(self, config: NavilaConfig = NavilaConfig()):
         self.config = config
@@ -124,7 +126,7 @@ class NavilaProcedural:
                            ahead=z(K), length=z(d=jnp.int32), action=z(d=jnp.int32),
                            remaining=z(d=jnp.int32), stopped=z(d=bool), door_moves=z(d=jnp.int32),
                            door_done=z(d=bool), key=keys, ordered=u < self.config.p_ordered,
-                           clause=z(d=jnp.int32))
+                           clause=z(d=jnp.int32), fault=z(d=bool))
 
     # ---- pure JAX ----------------------------------------------------------------------------
     def features(self, frames: B.Frames):
@@ -165,13 +167,14 @@ class NavilaProcedural:
             state.count, state.bearing, state.near, state.ahead, state.length, context.n_frames,
             _one_clause(query["verb"], query["code"], cl, state.ordered), query["code"], query["turn"],
             dm, dd, k_noise, k_pick)
-        new_action, door_moves, door_done = choose(clause, state.door_moves, state.door_done)
+        new_action, door_moves, door_done, ok = choose(clause, state.door_moves, state.door_done)
         # ordered: a stop at an intermediate clause's target is that clause done; go on to the next
         current = _current(query["verb"], query["code"], clause)
         move_on = state.ordered & (new_action == B.STOP) & (current < _last(query["verb"], query["code"]))
         clause = jnp.where(move_on, current + 1, clause)
         cleared = door_done & ~move_on
-        on_action, on_moves, on_done = choose(clause, jnp.where(move_on, 0, door_moves), cleared)
+        on_action, on_moves, on_done, on_ok = choose(clause, jnp.where(move_on, 0, door_moves), cleared)
+        ok = jnp.where(move_on, on_ok, ok)
         new_action = jnp.where(move_on, on_action, new_action)
         door_moves = jnp.where(move_on, on_moves, door_moves)
         door_done = jnp.where(move_on, on_done, door_done)
@@ -182,12 +185,14 @@ class NavilaProcedural:
             stopped=state.stopped | (decide & (new_action == B.STOP)),
             door_moves=jnp.where(decide, door_moves, state.door_moves),
             door_done=jnp.where(decide, door_done, state.door_done),
-            clause=jnp.where(decide, clause, jnp.where(context.new_query, 0, state.clause)))
+            clause=jnp.where(decide, clause, jnp.where(context.new_query, 0, state.clause)),
+            fault=state.fault | (decide & ~ok))
         return state, action
 
     def _choose(self, count, bearing, near, ahead, length, n_frames, verb, code, turn,
                 door_moves, door_done, k_noise, k_pick):
-        """One instance's next action from its buffer (K frames, newest first) and instruction."""
+        """One instance's next action from its buffer (K frames, newest first) and instruction, and
+        whether the output it came from was finite (always, here: a learned head overrides this)."""
         cfg = self.config
         K = cfg.buffer
         valid_frame = jnp.arange(K) < jnp.minimum(length, jnp.clip(n_frames, 1, K))
@@ -232,7 +237,7 @@ class NavilaProcedural:
         noisy = jax.random.uniform(k_noise) < cfg.noise
         random_turn = jnp.asarray([B.LEFT15, B.RIGHT15, B.LEFT30, B.RIGHT30])[jax.random.randint(k_pick, (), 0, 4)]
         action = jnp.where(noisy & (action != B.STOP) & ~passing & ~commit, random_turn, action)
-        return action, door_moves, door_done_new
+        return action, door_moves, door_done_new, jnp.bool_(True)
 
 
 def _is_target(verb, code):
