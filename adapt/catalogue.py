@@ -119,14 +119,6 @@ CATALOGUE = (
 
 
 
-def apply_edits(source: str, edits) -> str:
-    """c' = c + delta: every edit's old text must occur exactly once; raises ValueError otherwise."""
-    for k, (old, new) in enumerate(edits):
-        n = source.count(old)
-        if n != 1:
-            raise ValueError(f"edit {k} does not apply exactly once (found {n} times): {old[:60]!r}")
-        source = source.replace(old, new)
-    return source
 
 # Table-top harness (harness/revisions/initial_arm.py). "completion-needs-vla-stop" above applies
 # to it too: its completion policy has the same line.

@@ -112,7 +112,7 @@ def revision(reply: Any, source: str, n_hypotheses: int) -> dict:
         if len(old) + len(new) > MAX_EDIT_CHARS:
             raise ValueError(f"edits[{i}] is over {MAX_EDIT_CHARS} characters")
         n = text.count(old)
-        if n != 1:  # the same rule as adapt.catalogue.apply_edits, applied in order
+        if n != 1:  # the same rule as adapt.edit_space.apply_edits, applied in order
             raise ValueError(f"edits[{i}].old must occur exactly once in the source (after the earlier "
                              f"edits), found {n} times: {old[:60]!r}")
         text = text.replace(old, new)

@@ -184,7 +184,7 @@ class Restart:
                 self.log(f"  c{parent['index']:02d}: the revision agent abstains ({why})")
                 continue
             try:
-                from adapt.catalogue import apply_edits
+                from adapt.edit_space import apply_edits
                 child_src = apply_edits(self.source_path(parent).read_text(), proposal["edits"])
             except ValueError as e:
                 node = self._add_candidate(self.source_path(parent).read_text(), parent["index"],

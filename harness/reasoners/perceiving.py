@@ -42,7 +42,7 @@ import numpy as np
 from envs_mjx.go2 import constants as C
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded import GroundedReasoner, _target_of
-from harness.reasoners.perception import (Blob, blobs, check_skill, colour_similarity, difficulty, normal,
+from harness.reasoners.perception import Perceiver, (Blob, blobs, check_skill, colour_similarity, difficulty, normal,
                                           uniform)
 
 MIN_PIXELS = 2  # fewer and nothing is seen
@@ -90,28 +90,8 @@ def _confusability(target: int, other: int) -> float:
     return OTHER_CLASS_SIMILARITY if tcol == ocol else 0.0
 
 
-class PerceivingReasoner:
-    name = "perceiving"
-    privileged = False  # never given the instance record or true poses
-
-    def __init__(self, skill: float = 0.8, seed: int = 0):
-        self.skill = check_skill(skill)
-        self.seed = seed
-        self._cache: dict = {}  # blobs per frame, for one call
-
-    # ---- the queries -------------------------------------------------------------------------
-    def answer(self, kind: str, payload: dict, frames: list[FrameView], key: str,
-               truth: dict | None = None) -> dict:
-        if kind == "plan":
-            return _PLANNER._plan(payload["instruction"])
-        if not frames:
-            raise ValueError(f"{kind} needs at least one frame (payload 'frames': [R_i, ...])")
-        self._cache = {}
-        if kind == "goal_status":
-            return self._goal_status(payload["goal"], frames)
-        if kind == "task_status":
-            return self._task_status(payload["remaining"], frames)
-        raise ValueError(f"unknown reasoner query {kind!r}")
+class PerceivingReasoner(Perceiver):
+    planner = _PLANNER
 
     def _goal_status(self, goal: dict, frames: list[FrameView]) -> dict:
         target = goal.get("target", "")

@@ -38,7 +38,7 @@ from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded_arm import GroundedArmReasoner
-from harness.reasoners.perception import Blob, blobs, check_skill, colour_similarity, difficulty, normal, uniform
+from harness.reasoners.perception import Perceiver, Blob, blobs, check_skill, colour_similarity, difficulty, normal, uniform
 
 MIN_PIXELS = 1
 FULL_PIXELS = 10  # an object blob this large is not hard to see for its size
@@ -113,27 +113,8 @@ def _confusability(target: int, other: int) -> float:
     return colour_similarity(ta, oa) * (1.0 if ts == os_ else OTHER_SHAPE_SIMILARITY)
 
 
-class PerceivingArmReasoner:
-    name = "perceiving"
-    privileged = False
-
-    def __init__(self, skill: float = 0.8, seed: int = 0):
-        self.skill = check_skill(skill)
-        self.seed = seed
-        self._cache: dict = {}
-
-    def answer(self, kind: str, payload: dict, frames: list[FrameView], key: str,
-               truth: dict | None = None) -> dict:
-        if kind == "plan":
-            return _PLANNER._plan(payload["instruction"])
-        if not frames:
-            raise ValueError(f"{kind} needs at least one frame (payload 'frames': [R_i, ...])")
-        self._cache = {}
-        if kind == "goal_status":
-            return self._goal_status(payload["goal"], frames)
-        if kind == "task_status":
-            return self._task_status(payload["remaining"], frames)
-        raise ValueError(f"unknown reasoner query {kind!r}")
+class PerceivingArmReasoner(Perceiver):
+    planner = _PLANNER
 
     def _goal_status(self, goal: dict, frames: list[FrameView]) -> dict:
         latest = frames[-1]

@@ -105,3 +105,30 @@ def check_skill(skill: float) -> float:
     if not 0.0 <= float(skill) <= 1.0:
         raise ValueError(f"reasoner skill must be in [0, 1], got {skill!r} (--reasoner-skill)")
     return float(skill)
+
+
+class Perceiver:
+    """What both worlds' perceiving reasoners share: one call, text-only planning, per-call caches.
+    Subclasses set ``planner`` (an object whose ``_plan`` parses the instruction text) and define
+    ``_goal_status`` / ``_task_status`` from the frames alone."""
+
+    name = "perceiving"
+    privileged = False  # never given the instance record or true poses
+    planner = None
+
+    def __init__(self, skill: float = 0.8, seed: int = 0):
+        self.skill = check_skill(skill)
+        self.seed = seed
+        self._cache: dict = {}  # blobs per frame, for one call
+
+    def answer(self, kind: str, payload: dict, frames: list, key: str, truth: dict | None = None) -> dict:
+        if kind == "plan":
+            return self.planner._plan(payload["instruction"])
+        if not frames:
+            raise ValueError(f"{kind} needs at least one frame (payload 'frames': [R_i, ...])")
+        self._cache = {}
+        if kind == "goal_status":
+            return self._goal_status(payload["goal"], frames)
+        if kind == "task_status":
+            return self._task_status(payload["remaining"], frames)
+        raise ValueError(f"unknown reasoner query {kind!r}")

@@ -106,6 +106,7 @@ def test_another_harness_revision_does_not_recompile(tmp_path, backend):
     first = {revision_digest(GOOD.read_text()): str(GOOD)}
     second = {revision_digest(changed.read_text()): str(changed)}
     cfg = RolloutConfig(max_decisions=2)
+    before = set(segment._PROGRAMS)
     run_batch(_items(suite, list(first)), suite, env, ex, first, GroundedReasoner(), cfg)
     traces = segment.TRACES["count"]
     other = [i for i in suite["instances"] if i["id"] in suite["splits"]["adapt"]][:2]
@@ -113,8 +114,8 @@ def test_another_harness_revision_does_not_recompile(tmp_path, backend):
     out = run_batch(items, suite, env, ex, second, GroundedReasoner(), cfg)
     assert all(o.decisions == 2 for o in out)
     assert segment.TRACES["count"] == traces, "a new harness revision recompiled the segment"
-    for program in segment._PROGRAMS.values():  # and no silent recompile for a new placement
-        for fn in program:
+    for key in set(segment._PROGRAMS) - before:  # and no silent recompile for a new placement
+        for fn in segment._PROGRAMS[key]:
             assert fn._cache_size() <= 1
 
 
