@@ -112,6 +112,21 @@ def _base_body(spec: mujoco.MjSpec, trunk: list[tuple[float, np.ndarray]], mass:
         act.forcerange = [-force, force]
 
 
+def _add_looks(spec: mujoco.MjSpec, floor) -> None:
+    """What only a lit renderer uses (envs_mjx.render): a sun with shadows, a dimmer headlight and
+    0.5 m floor tiles in the floor's colour (they show a camera its own motion)."""
+    spec.worldbody.add_light(name="sun", type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, dir=[0.35, 0.25, -1.0],
+                             diffuse=[0.55] * 3, ambient=[0.35] * 3, specular=[0.1] * 3, castshadow=True)
+    spec.visual.headlight.ambient = [0.1] * 3
+    spec.visual.headlight.diffuse = [0.3] * 3
+    spec.visual.headlight.specular = [0.0] * 3
+    spec.add_texture(name="floor_tiles", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                     rgb1=[1.0] * 3, rgb2=[0.84] * 3, width=64, height=64)
+    mat = spec.add_material(name="floor_tiles", texuniform=True, texrepeat=[1, 1], specular=0.1)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "floor_tiles"
+    floor.material = "floor_tiles"
+
+
 @lru_cache(maxsize=None)
 def build_model(body: str) -> tuple[mujoco.MjModel, Slots]:
     """Compile the scene for one body mode with every slot parked."""
@@ -134,8 +149,9 @@ def build_model(body: str) -> tuple[mujoco.MjModel, Slots]:
         spec.option.timestep = 0.005
         spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
         _base_body(spec, trunk, float(ref.body_subtreemass[trunk_id]))
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                            rgba=[*C.FLOOR_RGB, 1], group=0, contype=1, conaffinity=1)
+    floor = spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                                    rgba=[*C.FLOOR_RGB, 1], group=0, contype=1, conaffinity=1)
+    _add_looks(spec, floor)
     _add_slots(spec)
     spec.add_material(name="unused")  # mjx.ray indexes mat_rgba even for geoms without material
     # The C engine's mid-phase uses bounding volumes computed at compile time, i.e. for parked
