@@ -25,7 +25,7 @@ from envs_mjx.render import geometry as G
 
 _MESH = int(mujoco.mjtGeom.mjGEOM_MESH)
 _DEFAULT_RGBA = np.array([0.5, 0.5, 0.5, 1.0], np.float32)
-MIN_PART = 0.01  # m: mesh parts smaller than this (screws, rims) are not stood in for
+MIN_PART = 0.02  # m: mesh parts smaller than this (screws, rims, badges) are not stood in for
 DIRECTIONAL = int(mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
 SPOT = int(mujoco.mjtLightType.mjLIGHT_SPOT)
 
@@ -90,9 +90,9 @@ def build_scene(model: mujoco.MjModel, geomgroup=(1, 1, 1, 1, 1, 1), mesh_groups
     gtype = np.array(gtypes, np.int32)
     mat = model.geom_matid[keep]
     has = mat >= 0
-    spec = np.where(has, model.mat_specular[np.maximum(mat, 0)], 0.5)
-    shin = np.where(has, model.mat_shininess[np.maximum(mat, 0)], 0.5)
-    emis = np.where(has, model.mat_emission[np.maximum(mat, 0)], 0.0)
+    spec = np.where(has, _mat(model, "mat_specular", mat), 0.5)
+    shin = np.where(has, _mat(model, "mat_shininess", mat), 0.5)
+    emis = np.where(has, _mat(model, "mat_emission", mat), 0.0)
     tex, tex_data = _textures(model, keep, gtype)
     return Scene(
         geom=keep, gtype=gtype, by_type={t: np.flatnonzero(gtype == t) for t in G.TYPES if (gtype == t).any()},
@@ -114,7 +114,7 @@ def looks(scene: Scene, model: mujoco.MjModel, batch: int, fields: dict | None =
     rgba = np.broadcast_to(fields.get("geom_rgba", model.geom_rgba), (batch, model.ngeom, 4))[:, scene.geom]
     mat = model.geom_matid[scene.geom]
     default = np.all(rgba == _DEFAULT_RGBA, axis=-1) & (mat >= 0)
-    rgb = np.where(default[..., None], model.mat_rgba[np.maximum(mat, 0)][None], rgba)[..., :3]
+    rgb = np.where(default[..., None], _mat(model, "mat_rgba", mat)[None], rgba)[..., :3]
     if seg_table is None:
         seg = np.broadcast_to(np.append(scene.geom, -1), (batch, len(scene.geom) + 1))
     else:
@@ -128,6 +128,13 @@ def seg_codes(scene: Scene, seg_table: np.ndarray, none: int = -1) -> np.ndarray
     seg_table = np.asarray(seg_table)
     b = seg_table.shape[0]
     return np.concatenate([seg_table[:, scene.geom], np.full((b, 1), none)], axis=1).astype(np.int32)
+
+
+def _mat(model, name, mat):
+    """A material field for each of the material ids ``mat`` (-1: zeros; a model may have none)."""
+    a = getattr(model, name)
+    a = np.concatenate([a, np.zeros((1, *a.shape[1:]), a.dtype)])
+    return a[np.where(mat >= 0, mat, -1)]
 
 
 def _rgba(model, g):

@@ -28,15 +28,18 @@ from envs_mjx.render.scene import Looks, build_scene, looks
 
 FAR_LIGHT = 100.0  # m: how far a shadow ray toward a directional light is tested
 PLANE_BIAS = 1e-4  # m added to plane hits
+# A tile's cone must be narrow enough that its k nearest geoms cover it: wide tiles over the
+# Panda's arm (a cluster of stand-ins) dropped links at k = 12.
+TILE_DEG = 2.0
 
 
 
 
 @dataclass(frozen=True)
 class RenderConfig:
-    tile: int = 8  # pixels per tile side
+    tile: int = 0  # pixels per tile side; 0: about TILE_DEG of view (2 to 16 pixels)
     k: int = 12  # candidates per tile and primitive type
-    k_shadow: int = 8  # shadow-ray candidates per tile, type and light
+    k_shadow: int = 12  # shadow-ray candidates per tile, type and light
     shadows: bool = True
     specular: bool = True
     textures: bool = True
@@ -61,7 +64,8 @@ class Renderer:
                                  camera.body if camera.exclude_body else -1)
         if len(self.scene.geom) == 0:
             raise ValueError("the camera sees no geom: check its geomgroup against the model's geom groups")
-        ts = config.tile
+        ts = config.tile or int(np.clip(round(TILE_DEG * camera.width / camera.hfov_deg), 2, 16))
+        self.tile = ts
         self.tiles_hw = (-(-camera.height // ts), -(-camera.width // ts))
         rays = camera.rays(self.tiles_hw[1] * ts, self.tiles_hw[0] * ts)  # [Hp, Wp, 3]
         th, tw = self.tiles_hw
@@ -127,7 +131,7 @@ class Renderer:
 
     def _image(self, x):
         th, tw = self.tiles_hw
-        ts = self.config.tile
+        ts = self.tile
         x = x.reshape(th, tw, ts, ts, *x.shape[2:]).swapaxes(1, 2).reshape(th * ts, tw * ts, *x.shape[2:])
         return x[:self.camera.height, :self.camera.width]
 
@@ -265,7 +269,8 @@ class Renderer:
                              / jnp.maximum(jnp.sum(seg * seg, -1), 1e-9)[:, None], 0, 1)
                 closest = centre[:, None] + s[..., None] * seg[:, None]
                 gap = jnp.linalg.norm(c[None] - closest, axis=-1) - r[None] - spread[:, None]
-                return jnp.where(gap <= 0, gap, jnp.inf)
+                # where more than k might cast the shadow, the largest are kept (links over crumbs)
+                return jnp.where(gap <= 0, -r[None], jnp.inf)
             radius = G.rbound(gtype, size[ids])
             cand, valid = self._candidates(ids, P, radius, capsule, self.config.k_shadow)
             Rc, Pc, sz = R[cand], P[cand], size[cand]
