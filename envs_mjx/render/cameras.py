@@ -97,8 +97,8 @@ def go2_head(body: str = "base", size=VLA_SIZE) -> RenderCamera:
 # robosuite's camera is 1.06 m in front of the base, 45 degrees down; this scene's robot stands
 # at table height and its objects spread 0.3-0.8 m out, so the camera sits a little higher and
 # further back for the arm, the table and the cabinet to be in frame.
-AGENTVIEW_POS = (1.25, 0.0, 0.75)
-AGENTVIEW_TARGET = (0.35, 0.0, 0.10)
+AGENTVIEW_POS = (1.35, 0.0, 0.95)
+AGENTVIEW_TARGET = (0.30, 0.0, 0.22)
 AGENTVIEW_HFOV_DEG = 55.0
 # What a VLA camera sees of the Panda scene: the table (0), the scene (1), the arm's visual meshes
 # (2, through stand-ins) and the floor (4); not the collision primitives (3) that double them.

@@ -29,15 +29,17 @@ from envs_mjx.render.scene import Looks, build_scene, looks
 FAR_LIGHT = 100.0  # m: how far a shadow ray toward a directional light is tested
 PLANE_BIAS = 1e-4  # m added to plane hits
 # A tile's cone must be narrow enough that its k nearest geoms cover it: wide tiles over the
-# Panda's arm (a cluster of stand-ins) dropped links at k = 12.
+# Panda's arm (a cluster of stand-ins) dropped links at k = 12. Below 4 pixels a side the
+# per-tile culling costs as much as the rays it saves.
 TILE_DEG = 2.0
+PAIR_BUDGET = {"cpu": 2 ** 16, "gpu": 2 ** 27}  # (ray, candidate) pairs traced at once (CPU: one instance)
 
 
 
 
 @dataclass(frozen=True)
 class RenderConfig:
-    tile: int = 0  # pixels per tile side; 0: about TILE_DEG of view (2 to 16 pixels)
+    tile: int = 0  # pixels per tile side; 0: about TILE_DEG of view (4 to 16 pixels)
     k: int = 12  # candidates per tile and primitive type
     k_shadow: int = 12  # shadow-ray candidates per tile, type and light
     shadows: bool = True
@@ -45,7 +47,7 @@ class RenderConfig:
     textures: bool = True
     sky_top: tuple = (0.55, 0.66, 0.80)  # where a ray hits nothing: a gradient by elevation
     sky_bottom: tuple = (0.80, 0.82, 0.85)
-    chunk: int = 0  # instances traced at once (lax.map over chunks); 0 = the whole batch
+    chunk: int = 0  # instances traced at once (lax.map over chunks); 0: Renderer.auto_chunk
 
 
 @struct.dataclass
@@ -64,7 +66,7 @@ class Renderer:
                                  camera.body if camera.exclude_body else -1)
         if len(self.scene.geom) == 0:
             raise ValueError("the camera sees no geom: check its geomgroup against the model's geom groups")
-        ts = config.tile or int(np.clip(round(TILE_DEG * camera.width / camera.hfov_deg), 2, 16))
+        ts = config.tile or int(np.clip(round(TILE_DEG * camera.width / camera.hfov_deg), 4, 16))
         self.tile = ts
         self.tiles_hw = (-(-camera.height // ts), -(-camera.width // ts))
         rays = camera.rays(self.tiles_hw[1] * ts, self.tiles_hw[0] * ts)  # [Hp, Wp, 3]
@@ -92,12 +94,21 @@ class Renderer:
         args = (jnp.asarray(lk.size), jnp.asarray(lk.rgb), jnp.asarray(lk.seg),
                 jnp.asarray(geom_xpos, jnp.float32), jnp.asarray(geom_xmat, jnp.float32).reshape(b, -1, 3, 3),
                 jnp.asarray(body_xpos, jnp.float32), jnp.asarray(body_xmat, jnp.float32).reshape(b, 3, 3))
+        chunk = self.config.chunk or self.auto_chunk(jax.default_backend())
         with physics_precision():
-            if self.config.chunk and self.config.chunk < b:
-                out = jax.lax.map(lambda a: self._one(*a), args, batch_size=self.config.chunk)
+            if chunk < b:
+                out = jax.lax.map(lambda a: self._one(*a), args, batch_size=chunk)
             else:
                 out = jax.vmap(self._one)(*args)
         return Frames(*out)
+
+    def auto_chunk(self, platform: str) -> int:
+        """Instances per traced chunk: the (ray, candidate) pairs of a chunk within the platform's
+        budget. On this 2-core CPU a whole batch of 16 at once ran 2-5 times slower than one
+        instance after the other (the intermediates leave the caches); on a GPU the budget
+        bounds memory (B = 4096 at 224 x 224 in one go would need tens of GiB)."""
+        pairs = self.camera.width * self.camera.height * self.config.k
+        return max(1, PAIR_BUDGET.get(platform, PAIR_BUDGET["gpu"]) // pairs)
 
     def render_mjx(self, lk: Looks, data) -> Frames:
         """From a batched ``mjx.Data`` (kinematics done)."""
