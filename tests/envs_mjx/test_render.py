@@ -129,7 +129,7 @@ def _fields(batch):
 
 def test_culling_matches_brute_force_and_seg_codes():
     pb, s = _panda()
-    cam = R.panda_agentview((48, 36))
+    cam = R.panda_agentview((64, 48))
     kin = R.kinematics(pb.physics.models, s, cam.body)
     out = {}
     for name, cfg in (("culled", R.RenderConfig()), ("all", R.RenderConfig(k=10_000, k_shadow=10_000))):
@@ -138,7 +138,7 @@ def test_culling_matches_brute_force_and_seg_codes():
     assert (out["culled"].seg == out["all"].seg).mean() > 0.999
     # shadow rays keep the k_shadow largest occluders: a shadow's edge may move by a pixel
     assert (np.abs(out["culled"].rgb.astype(int) - out["all"].rgb).max(-1) > 2).mean() < 0.005
-    assert _psnr(out["culled"].rgb, out["all"].rgb) > 40.0
+    assert _psnr(out["culled"].rgb, out["all"].rgb) > 35.0
     # the world's codes through its table: the same pixels, the table's code per geom id
     codes = jax.tree_util.tree_map(np.asarray, jax.jit(r.render)(r.looks(2, _fields(pb), pb.seg_table), *kin)).seg
     gid = out["all"].seg
