@@ -105,7 +105,7 @@ class Renderer:
     def auto_chunk(self, platform: str) -> int:
         """Instances per traced chunk: the (ray, candidate) pairs of a chunk within the platform's
         budget. On this 2-core CPU a whole batch of 16 at once ran 2-5 times slower than one
-        instance after the other (the intermediates leave the caches); on a GPU the budget
+        instance after the other at 64-128 pixels (the intermediates leave the caches); on a GPU the budget
         bounds memory (B = 4096 at 224 x 224 in one go would need tens of GiB)."""
         pairs = self.camera.width * self.camera.height * self.config.k
         return max(1, PAIR_BUDGET.get(platform, PAIR_BUDGET["gpu"]) // pairs)
