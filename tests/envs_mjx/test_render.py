@@ -52,6 +52,16 @@ def test_shapes_and_dtypes():
     assert (fr.rgb[0] == fr.rgb[2]).all()
 
 
+def test_chunks_and_whole_batch_agree():
+    m = _scene()
+    whole = _render(m, _cam(24, 16), R.RenderConfig(chunk=5), batch=5)[1]
+    chunked = _render(m, _cam(24, 16), R.RenderConfig(chunk=2), batch=5)[1]  # 2 + 2 + a remainder of 1
+    # the same instances, each once (XLA may vectorise a chunk differently: float rounding only)
+    assert (whole.seg == chunked.seg).all()
+    assert np.abs(whole.depth - chunked.depth).max() < 1e-5
+    assert np.abs(whole.rgb.astype(int) - chunked.rgb).max() <= 1
+
+
 def test_sphere_projection_depth_and_lit_side():
     c, r = np.array([2.0, 0.3, 0.2]), 0.3
     m = _scene(pos=c)
