@@ -101,15 +101,20 @@ def main(argv=None) -> int:
     info = device_info()
     env = dict(os.environ)
     rows = []
+    args.out.mkdir(parents=True, exist_ok=True)
+    stem = f"{info['device_kind'].lower().replace(' ', '-')}_{backend}_adapt_timing"
+
+    def save():  # after every command, so that a run cut short keeps what it measured
+        doc = {"device": info, "backend": backend, "rows": rows}
+        (args.out / f"{stem}.json").write_text(json.dumps(doc, indent=1))
     with tempfile.TemporaryDirectory() as tmp:
         if "evaluate" in args.what:
             rows += evaluate_rows(Path(tmp), backend, args.repeats, env)
+            save()
         if "adapt" in args.what:
-            rows += adapt_rows(Path(tmp), backend, [int(x) for x in args.restarts.split(",") if x], env)
-    args.out.mkdir(parents=True, exist_ok=True)
-    stem = f"{info['device_kind'].lower().replace(' ', '-')}_{backend}_adapt_timing"
-    doc = {"device": info, "backend": backend, "rows": rows}
-    (args.out / f"{stem}.json").write_text(json.dumps(doc, indent=1))
+            for n in [int(x) for x in args.restarts.split(",") if x]:
+                rows += adapt_rows(Path(tmp), backend, [n], env)
+                save()
     plot(rows, args.out / f"{stem}.png", f"{info['device_kind']} ({backend}): where the main jobs' time goes")
     for r in rows:
         print(f"{r['command']:>8} {r['label']:<14} rc={r['rc']} {r['wall_s']:7.1f} s  "
