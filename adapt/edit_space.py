@@ -330,7 +330,7 @@ def _step_size(value, new) -> int:
 def _line_edit(line: str, value, new) -> tuple:
     body = line.rstrip("\n")
     m = re.match(r"^(\s*\w+\s*:\s*[\w.]+\s*=\s*)([^#]*?)(\s*)(#.*)?$", body)
-    head, rest, gap, comment = m.group(1), m.group(2), m.group(3), m.group(4)
+    head, gap, comment = m.group(1), m.group(3), m.group(4)
     note = f"(was {value!r})"
     tail = f"{gap}{comment} {note}" if comment else f"  # {note}"
     return line, f"{head}{new!r}{tail}\n"

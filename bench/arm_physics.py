@@ -85,7 +85,7 @@ def _contacts16(m, slots):
 
 VARIANTS = {
     "base": [],
-    # the scene shipped until session 9: condim 6 (rolling friction), no damping, 5 iterations
+    # the earlier table-top scene: condim 6 (rolling friction), no damping, 5 iterations
     "condim6-iters5": [_object_condim(6), _spin_damping(0.0), _solver(5, 8)],
     "undamped": [_spin_damping(0.0)],  # condim 3 alone: released fruit rolls on
     "iters5": [_solver(5, 8)],

@@ -42,7 +42,7 @@ import numpy as np
 from envs_mjx.go2 import constants as C
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded import GroundedReasoner, _target_of
-from harness.reasoners.perception import Perceiver, (Blob, blobs, check_skill, colour_similarity, difficulty, normal,
+from harness.reasoners.perception import (Blob, Perceiver, blobs, colour_similarity, difficulty, normal,
                                           uniform)
 
 MIN_PIXELS = 2  # fewer and nothing is seen

@@ -28,7 +28,6 @@ summaries of what is seen, so the same view gets the same answer.
 
 from __future__ import annotations
 
-import math
 import re
 from functools import lru_cache
 
@@ -38,7 +37,7 @@ from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded_arm import GroundedArmReasoner
-from harness.reasoners.perception import Perceiver, Blob, blobs, check_skill, colour_similarity, difficulty, normal, uniform
+from harness.reasoners.perception import Blob, Perceiver, blobs, colour_similarity, difficulty, normal, uniform
 
 MIN_PIXELS = 1
 FULL_PIXELS = 10  # an object blob this large is not hard to see for its size

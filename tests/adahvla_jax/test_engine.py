@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from adahvla_jax.worlds import get_world, load_suite
-from adahvla_jax import registry
 from adahvla_jax.worlds import programs as segment
 from adahvla_jax.config import EnvConfig, RolloutConfig
 from adahvla_jax.engine import Item, run_batch

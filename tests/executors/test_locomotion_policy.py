@@ -43,7 +43,7 @@ def test_orbax_stub_lets_brax_ppo_import_without_orbax():
 
 
 NEEDS_PARAMS = pytest.mark.skipif(not DEFAULT_PARAMS.exists(),
-                                  reason="no trained Go2 params shipped yet: issue 3 needs its GPU training run")
+                                  reason="no trained Go2 params shipped (executors/locomotion/params)")
 
 
 @NEEDS_PARAMS
