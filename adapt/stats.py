@@ -4,7 +4,9 @@
   each instance's success averaged over its repeats, instances resampled with replacement (the
   same resample for both harnesses: the pairing), 10 000 resamples with a fixed seed, the
   percentile 95 % interval.
-- ``wilson``: the Wilson score interval of one SR over n rollouts.
+- ``bootstrap_sr``: one SR and its interval by the same bootstrap, so every column has the same
+  kind of interval; ``wilson``: the Wilson score interval of one SR over n rollouts.
+- ``python -m adapt.stats A B ...``: those figures from results.json files.
 """
 
 from __future__ import annotations
@@ -48,3 +50,39 @@ def wilson(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float,
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     return float(max(0.0, centre - half)), float(min(1.0, centre + half))
+
+
+def bootstrap_sr(a: dict, **kw) -> dict:
+    """One harness's SR and its interval, by the same instance bootstrap as the differences."""
+    return paired_bootstrap({k: 0.0 for k in a}, a, **kw)
+
+
+def main(argv=None) -> int:
+    """``python -m adapt.stats BASE/results.json OTHER/results.json ...``: each run's SR with its
+    95 % bootstrap interval over test instances, and each run's paired difference from the first."""
+    import argparse
+    import json
+    from pathlib import Path
+    ap = argparse.ArgumentParser(prog="python -m adapt.stats", description=main.__doc__)
+    ap.add_argument("results", nargs="+", type=Path, help="results.json files (or their run folders)")
+    args = ap.parse_args(argv)
+    runs = []
+    for p in args.results:
+        p = p / "results.json" if p.is_dir() else p
+        if not p.is_file():
+            print(f"error: {p} is not a results.json", flush=True)
+            return 2
+        runs.append((str(p.parent), per_instance(json.loads(p.read_text())["per_instance"])))
+    base_name, base = runs[0]
+    for name, inst in runs:
+        s = bootstrap_sr(inst)
+        line = f"{name}: SR {100 * s['diff']:.1f} % [{100 * s['low']:.1f}, {100 * s['high']:.1f}] over {s['n']} instances"
+        if name != base_name:
+            d = paired_bootstrap(base, inst)
+            line += f"; minus {base_name}: {100 * d['diff']:+.1f} [{100 * d['low']:+.1f}, {100 * d['high']:+.1f}]"
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

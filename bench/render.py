@@ -40,11 +40,11 @@ WORLDS = ("nav", "arm")
 def _nav(backend: str, batch: int):
     from envs_mjx.go2 import suite
     from envs_mjx.go2 import world
-    from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+    from envs_mjx.go2.nav_env import BatchConfig, NavBatch
     su = suite.load()
     layouts = {lay["name"]: lay for lay in su["layouts"]}
     pool = su["instances"]
-    env = NavBatch(EnvConfig(backend=backend), [pool[b % len(pool)] for b in range(batch)], layouts)
+    env = NavBatch(BatchConfig(backend=backend), [pool[b % len(pool)] for b in range(batch)], layouts)
     return env, world.LAYOUT_FIELDS, np.zeros((batch, env.model.nu)), {"go2_head": "go2_head"}
 
 

@@ -17,6 +17,7 @@ def _cfg(limit=2):
                       rollout=RolloutConfig(repeats=1, max_decisions=30), limit=limit)
 
 
+@pytest.mark.slow
 def test_initial_and_single_vla_in_one_batch(tmp_path):
     cfg = _cfg()
     cands = {n: registry.resolve_harness(n, get_world("tabletop")) for n in ("initial", "single-vla")}
@@ -48,6 +49,7 @@ def test_another_revision_does_not_recompile(tmp_path):
     assert programs.TRACES["count"] == before
 
 
+@pytest.mark.slow
 def test_mjx_segment_compiles_once_and_matches_the_c_engine():
     """The full rollout path (camera, executor, IK, physics) on both backends: same instances,
     same queries, two segments; MJX compiles its segment program once."""
@@ -84,6 +86,7 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
     assert err < 5e-3, f"end effector differs by {err:.4f} m between backends after 2 s"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("executor", ["arena-procedural-low", "arena-tiny-vla"])
 def test_a_rollout_does_not_depend_on_its_batch(executor):
     """Scored alone (20 rollouts) or beside another revision (40), the same instance, repeat and

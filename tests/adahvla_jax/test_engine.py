@@ -96,6 +96,7 @@ def test_mixed_revisions_in_one_batch_equal_separate_batches(tmp_path):
     assert [strip(o) for o in mixed] == [strip(o) for o in alone]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_another_harness_revision_does_not_recompile(tmp_path, backend):
     suite, ex, env = _setup()

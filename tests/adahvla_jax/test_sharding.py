@@ -1,6 +1,7 @@
 """Sharding the instance axis over 4 (forced host) devices gives the single-device results,
 instance by instance. Each run is a fresh process: the device count is fixed when JAX starts."""
 
+import pytest
 import json
 import os
 import subprocess
@@ -39,6 +40,7 @@ def _run(devices: int) -> dict:
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_four_devices_equal_one():
     one, four = _run(1), _run(4)
     assert one["devices"] == 1 and four["devices"] == 4
@@ -49,6 +51,7 @@ def test_four_devices_equal_one():
             assert abs(a[3][k] - b[3][k]) < 1e-4, (a[0], k, a[3][k], b[3][k])
 
 
+@pytest.mark.slow
 def test_two_processes_split_the_items_and_merge(tmp_path):
     import socket
     with socket.socket() as s:

@@ -1,6 +1,7 @@
 """JAX set-up for MJX physics: the CPU LAPACK fix (concurrent batched Cholesky solves finish and
 stay exact) and the full-float32 matmul precision the physics is traced with."""
 
+import pytest
 import subprocess
 import sys
 import textwrap
@@ -62,6 +63,7 @@ def _dot_precisions(lowered) -> list[str]:
             for line in text.splitlines() if "stablehlo.dot_general" in line]
 
 
+@pytest.mark.slow
 def test_mjx_physics_is_traced_with_full_float32_dots():
     """On an H100 float32 dots default to TF32, which blew up Go2 states in training; every
     dot of the physics (step, forward, camera) and of the Go2 training env asks for HIGHEST."""

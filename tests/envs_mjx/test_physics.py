@@ -35,6 +35,7 @@ def both():
     return _batch("mujoco"), _batch("mjx")
 
 
+@pytest.mark.slow
 def test_camera_parity(both):
     c, x = both
     s = c.init()

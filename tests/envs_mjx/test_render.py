@@ -137,6 +137,7 @@ def _fields(batch):
     return {k: np.stack([getattr(m, k) for m in batch.physics.models]) for k in ("geom_size", "geom_rgba")}
 
 
+@pytest.mark.slow
 def test_culling_matches_brute_force_and_seg_codes():
     pb, s = _panda()
     cam = R.panda_agentview((64, 48))
@@ -192,10 +193,10 @@ def _agree(host, dev):
 def test_parity_go2_head_mjx_vs_c_engine():
     from envs_mjx.go2 import suite
     from envs_mjx.go2 import world as gw
-    from envs_mjx.go2.nav_env import EnvConfig, NavBatch
+    from envs_mjx.go2.nav_env import BatchConfig, NavBatch
     su = suite.load()
     layouts = {lay["name"]: lay for lay in su["layouts"]}
-    nb = NavBatch(EnvConfig(backend="mujoco"), su["instances"][:3], layouts)
+    nb = NavBatch(BatchConfig(backend="mujoco"), su["instances"][:3], layouts)
     q = nb.qpos0.copy()
     q[:, 2] += [0.0, 1.5, -2.0]  # look elsewhere
     host, dev = _parity(nb, R.go2_head("base", (64, 48)), q, gw.LAYOUT_FIELDS)

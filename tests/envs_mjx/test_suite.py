@@ -10,6 +10,7 @@ from envs_mjx.go2.layouts import check_layout, make_layout
 from envs_mjx.go2.nav_task import episode_metrics, goal_progress
 
 
+@pytest.mark.slow
 def test_data_file_is_the_generator_output():
     stored = json.loads(suite.SUITE_FILE.read_text())
     assert stored == json.loads(json.dumps(suite.generate(stored["seed"])))

@@ -1,6 +1,7 @@
 """The learned tiny VLA head: shipped checkpoint through the registry, imitation quality, and the
 training entry point end to end (tiny)."""
 
+import pytest
 import json
 
 import jax
@@ -19,6 +20,7 @@ def test_shipped_checkpoint_loads_through_the_registry():
     assert meta["demonstrations"]["pairs"] > 10_000 and meta["training"]["final"]["val"] < 0.01
 
 
+@pytest.mark.slow
 def test_head_imitates_the_scripted_actions_on_new_demonstrations():
     insts = suite.generate("arena-lh-l1", seed=777)["instances"][:2]  # neither suite's nor training's
     x, y, _, _ = train.collect(insts, 120, show_bar=False)
@@ -29,6 +31,7 @@ def test_head_imitates_the_scripted_actions_on_new_demonstrations():
     assert (np.sign(pred[:, 6]) == np.sign(y[:, 6])).mean() > 0.95  # open / close
 
 
+@pytest.mark.slow
 def test_training_entry_point_writes_a_loadable_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(train, "DEMO_SEEDS", {"arena-lh-l1": 12027})
     out = tmp_path / "run"

@@ -1,6 +1,7 @@
 """MJX vs the C engine on the Panda world: same instances, same ctrl, 0.5 s; one compiled program
 (steps and camera together) keeps the MJX compile to one."""
 
+import pytest
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +14,7 @@ DEPTH_TOL = 2e-3  # metres, camera depth where both engines hit the same geom
 STEPS = 10
 
 
+@pytest.mark.slow
 def test_mjx_matches_c_engine():
     insts = [suite.load("arena-lh-l1")["instances"][0], suite.load("arena-lh-l2")["instances"][2]]
     cfg = dict(width=8, height=6)

@@ -8,6 +8,7 @@ from envs_mjx.panda import predicates as P
 from envs_mjx.panda import suite
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", suite.SUITES)
 def test_data_file_is_the_generator_output(name):
     stored = json.loads(suite.suite_file(name).read_text())

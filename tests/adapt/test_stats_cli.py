@@ -1,0 +1,21 @@
+import json
+
+from adapt.stats import bootstrap_sr, main
+
+
+def _results(path, successes):
+    per = [{"instance_id": f"i{k}", "repeat": 0, "metrics": {"success": bool(s)}} for k, s in enumerate(successes)]
+    path.mkdir()
+    (path / "results.json").write_text(json.dumps({"per_instance": per}))
+    return path
+
+
+def test_sr_interval_and_paired_differences_from_results_files(tmp_path, capsys):
+    s = bootstrap_sr({f"i{k}": float(k % 2) for k in range(40)})
+    assert s["diff"] == 0.5 and s["low"] < 0.5 < s["high"] and s["n"] == 40
+    a = _results(tmp_path / "a", [0] * 40)
+    b = _results(tmp_path / "b", [1] * 30 + [0] * 10)
+    assert main([str(a), str(b)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "SR 0.0 % [0.0, 0.0]" in out[0] and "SR 75.0 %" in out[1] and "minus" in out[1] and "+75.0" in out[1]
+    assert main([str(tmp_path / "missing")]) == 2
