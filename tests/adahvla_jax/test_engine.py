@@ -119,6 +119,7 @@ def test_another_harness_revision_does_not_recompile(tmp_path, backend):
             assert fn._cache_size() <= 1
 
 
+@pytest.mark.slow
 def test_mjx_and_c_backends_agree_on_a_rollout(tmp_path):
     suite, ex, _ = _setup()
     revs = {revision_digest(GOOD.read_text()): str(GOOD)}

@@ -48,6 +48,7 @@ def test_camera_parity(both):
     assert (seg_c >= C.SEG_OBJECT_BASE).any() or (seg_c == C.SEG_WALL).any()  # it sees the world
 
 
+@pytest.mark.slow
 def test_motion_parity(both):
     c, x = both
     ctrl = np.array([[0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.3, -0.2, 0.2]])
