@@ -140,8 +140,8 @@ class FakeReasoner:
 
     name, privileged = "fake-oracle", True
 
-    def __init__(self, error_rate: float = 0.0):
-        self.error_rate = error_rate
+    def __init__(self, error_rate: float = 0.0, seed: int = 0):
+        self.error_rate, self.seed = error_rate, seed
 
     def answer(self, kind, payload, frames, key, truth=None):
         if kind == "plan":
@@ -159,7 +159,7 @@ class FakeReasoner:
             return dist(goal) < RADIUS
         if kind == "goal_status":
             reached = at(payload["goal"])
-            flip = zlib.crc32(f"{key}/{frames[-1].request_id}".encode()) % 1000 < 1000 * self.error_rate
+            flip = zlib.crc32(f"{self.seed}/{key}/{frames[-1].request_id}".encode()) % 1000 < 1000 * self.error_rate
             if flip and dist(payload["goal"]) < 4 * RADIUS:
                 reached = not reached
             return {"reached": reached, "visible": True, "direction": "ahead", "evidence": "fake"}
@@ -167,7 +167,7 @@ class FakeReasoner:
 
 
 def reasoner(cfg, seed, api_key):
-    return FakeReasoner(cfg.reasoner_error)
+    return FakeReasoner(cfg.reasoner_error, seed)
 
 
 WORLD = World(

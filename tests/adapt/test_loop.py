@@ -225,10 +225,10 @@ def _summary(restart):
             for n in restart.graph.nodes]
 
 
-def _restarts(root, agents="offline", n=2, suite="navila-lh"):
+def _restarts(root, agents="offline", n=3, suite="fake-lh"):
     from adapt.search_agents import offline_agents
     acfg = AdaptConfig(budget=3, repeats=1)
-    base = EvalConfig(env=EnvConfig(suite=suite), rollout=RolloutConfig(max_decisions=40))
+    base = EvalConfig(env=EnvConfig(suite=suite), rollout=RolloutConfig(max_decisions=20))
     out = []
     for k in range(n):
         cfg = replace(base, rollout=replace(base.rollout, seed=k))
@@ -244,7 +244,6 @@ def base_world(suite):
     return world_of(suite).name
 
 
-@pytest.mark.slow
 def test_lockstep_restarts_search_as_one_after_another(tmp_path):
     """Batching every restart's round (smoke rollouts, scoring) changes nothing: each restart, with
     its own seed and reasoner, builds the same graph and selects the same candidate as alone."""
