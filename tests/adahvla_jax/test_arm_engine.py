@@ -38,6 +38,7 @@ def test_initial_and_single_vla_in_one_batch(tmp_path):
     assert res["initial"]["stage_fraction"] >= res["single-vla"]["stage_fraction"]
 
 
+@pytest.mark.slow
 def test_another_revision_does_not_recompile(tmp_path):
     cfg = _cfg(limit=1)
     evaluate_candidates(cfg, {"a": registry.resolve_harness("initial", get_world("tabletop"))}, {"a": None},
