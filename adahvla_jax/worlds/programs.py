@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from adahvla_jax.sharding import local_mesh, shard
+from adahvla_jax.worlds.executor_io import place_params
 from executors.base import Context
 
 TRACES = {"count": 0}  # incremented only while JAX traces a segment program
@@ -40,8 +41,15 @@ def cached(build, keyfn, env, executor, loco):
 
 class MjxPlacement:
     """Where an MJX segment's arrays live: on several local devices the batch is sharded over
-    them (adahvla_jax.sharding), else everything is committed to the one device. Subclasses set
-    env, executor, _init and _frame (frame_and_init_programs)."""
+    them (adahvla_jax.sharding), else everything is committed to the one device. A world's MJX
+    segment builds (or reuses) its program for (env, executor, driver) here and places the model,
+    the segmentation table and the executor's weights."""
+
+    def __init__(self, env, executor, driver, build, keyfn):
+        self.env, self.executor = env, executor
+        self._run, self._frame, self._init = cached(build, keyfn, env, executor, driver)
+        self.place_model()
+        self.params = place_params(executor, self.mesh)
 
     def init(self, seed):
         data = self._init(self.model, self._shard(jnp.asarray(self.env.qpos0, jnp.float32)))

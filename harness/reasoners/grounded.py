@@ -1,7 +1,8 @@
-"""``grounded``: the offline, deterministic runtime reasoner. A stand-in for a VLM, NOT a model.
+"""``grounded``: the offline, deterministic, PRIVILEGED reasoner, a ceiling (oracle), not a stand-in
+for a VLM: the engine gives it the instance record and the true pose of every frame.
 
-It answers the harness's queries from what the frames the harness chose would let a VLM see, plus
-the robot's position at those frames: a target counts as visible only where it is in the frame's
+It answers from the frames the harness chose, the true robot pose at those frames and the goals of
+the instance record: a target counts as visible only where it is in the frame's
 segmentation, a goal as reached only when the robot is within the goal's radius (and, for a
 landmark, sees it), and a direction is known only if some supplied frame showed the target.
 Where a VLM would plausibly misjudge (the target in view and the robot within twice the goal's

@@ -1,8 +1,8 @@
-"""``grounded`` for the table top: the offline, deterministic reasoner. A stand-in for a VLM, NOT a model.
+"""``grounded`` for the table top: the offline, deterministic, PRIVILEGED reasoner, a ceiling
+(oracle), not a stand-in for a VLM: the engine gives it the instance record and the true state.
 
-Like the navigation one (harness.reasoners.grounded) it answers from what the harness's chosen
-frames would let a VLM see: a goal counts as reached when its predicates hold in the state of the
-latest supplied frame, its target as visible when the frame's segmentation shows it. Where a VLM
+Like the navigation one (harness.reasoners.grounded) it answers from ground truth: a goal counts as
+reached when the instance's stage predicates hold in the true state of the latest supplied frame, its target as visible when the frame's segmentation shows it. Where a VLM
 would plausibly misjudge (the object in view and close to where it should be, the drawer near its
 threshold) it answers wrongly with probability ``error_rate``, decided by a hash of the question.
 """

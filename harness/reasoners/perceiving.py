@@ -42,14 +42,10 @@ import numpy as np
 from envs_mjx.go2 import constants as C
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded import GroundedReasoner, _target_of
-from harness.reasoners.perception import (Blob, Perceiver, blobs, colour_similarity, difficulty, normal,
-                                          uniform)
+from harness.reasoners.perception import Blob, Perceiver, colour_similarity, difficulty, normal
 
-MIN_PIXELS = 2  # fewer and nothing is seen
 FULL_PIXELS = 24  # a blob this large is not hard to see for its size
 FAR_M = 8.0  # nearest depth at which range alone makes a blob as hard as it gets
-MISS_GAIN = 1.5  # miss probability = (1 - skill) * MISS_GAIN * difficulty
-CONFUSE_GAIN = 1.5  # confusion probability = (1 - skill) * CONFUSE_GAIN * similarity * (...)
 OTHER_CLASS_SIMILARITY = 0.7  # a same-coloured landmark of another class
 RANGE_NOISE = (0.05, 0.6)  # relative depth-reading SD = (1 - skill) * (a + b * near / FAR_M)
 REACH_SLACK_M = 0.15  # "right in front": nearest depth within the class's stop distance + this
@@ -92,6 +88,8 @@ def _confusability(target: int, other: int) -> float:
 
 class PerceivingReasoner(Perceiver):
     planner = _PLANNER
+    _confusability = staticmethod(_confusability)
+    codes = (C.SEG_OBJECT_BASE, C.SEG_WALL)
 
     def _goal_status(self, goal: dict, frames: list[FrameView]) -> dict:
         target = goal.get("target", "")
@@ -127,13 +125,6 @@ class PerceivingReasoner(Perceiver):
         return {"complete": bool(done and not missing), "evidence": f"R_{latest.request_id}: {why}"}
 
     # ---- perception ----------------------------------------------------------------------------
-    def _blobs(self, frame: FrameView) -> dict:
-        k = id(frame)
-        if k not in self._cache:
-            found = blobs(frame.segmentation, frame.depth, C.SEG_OBJECT_BASE, C.SEG_WALL)
-            self._cache[k] = (frame, {c: b for c, b in found.items() if b.pixels >= MIN_PIXELS})
-        return self._cache[k][1]
-
     def _difficulty(self, blob: Blob) -> float:
         view = 0.0
         cls = C.decode_code(blob.code)[0]
@@ -143,26 +134,6 @@ class PerceivingReasoner(Perceiver):
             view = 1.0 - width / (2 * C.LANDMARK_CLASSES[cls][0][0])
         return difficulty(blob, FULL_PIXELS, FAR_M, view)
 
-    def detect(self, frame: FrameView, code: int) -> Blob | None:
-        """The blob this frame's viewer takes for the target: the target's own, a look-alike's, or
-        None (not in view, or missed)."""
-        found = self._blobs(frame)
-        lapse = 1.0 - self.skill
-        own = found.get(code)
-        if own is not None and uniform(self.seed, "miss", own.summary()) < lapse * MISS_GAIN * self._difficulty(own):
-            own = None
-        best, best_u = own, 1.0
-        for other, blob in found.items():
-            sim = _confusability(code, other)
-            if sim <= 0.0:
-                continue
-            p = lapse * CONFUSE_GAIN * sim * (0.5 + 0.5 * self._difficulty(blob))
-            if own is not None:  # with the real one in view a look-alike fools it less
-                p *= 0.5 * (1.0 + self._difficulty(own))
-            u = uniform(self.seed, "confuse", code, blob.summary(), None if own is None else own.summary())
-            if u < p and u < best_u:
-                best, best_u = blob, u
-        return best
 
     def range_m(self, blob: Blob, frame: FrameView) -> float:
         """The blob's nearest depth as read by eye: noisier the further it is."""

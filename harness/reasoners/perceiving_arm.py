@@ -5,8 +5,8 @@ It reads the supplied frames (segmentation, depth of the agent-view camera), the
 the harness received with each (end effector xyz and finger gap) and the payload; never the
 instance record, its stages or the true state (``privileged = False``).
 
-A goal's predicates come from its own instruction text ("put the apple in the bowl" ->
-In(apple, bowl)), as any reader would take them. Each is judged from what the latest frame shows:
+What a goal asks is read from its own instruction text ("put the apple in the bowl" -> the apple
+in the bowl), as any reader would take it, never from the instance's stage predicates. Each is judged from what the latest frame shows:
 
 - an object's position is its blob's pixels back-projected through the camera (depth along each
   pixel's ray, the camera's fixed pose and field of view), read with noise that grows with range
@@ -37,13 +37,10 @@ from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from harness.reasoners.base import FrameView
 from harness.reasoners.grounded_arm import GroundedArmReasoner
-from harness.reasoners.perception import Blob, Perceiver, blobs, colour_similarity, difficulty, normal, uniform
+from harness.reasoners.perception import Blob, Perceiver, colour_similarity, difficulty, normal
 
-MIN_PIXELS = 1
 FULL_PIXELS = 10  # an object blob this large is not hard to see for its size
 FAR_M = 2.5
-MISS_GAIN = 1.5
-CONFUSE_GAIN = 1.5
 OTHER_SHAPE_SIMILARITY = 0.6  # a look-alike colour on a different shape
 POS_NOISE = (0.004, 0.01)  # position SD (m) = (1 - skill) * (a + b * depth) * (1 + 2 * difficulty)
 SLIDE_NOISE = 0.03  # drawer-slide SD (m) = (1 - skill) * this * (1 + 2 * difficulty)
@@ -114,6 +111,9 @@ def _confusability(target: int, other: int) -> float:
 
 class PerceivingArmReasoner(Perceiver):
     planner = _PLANNER
+    _confusability = staticmethod(_confusability)
+    codes = (C.SEG_CABINET, C.SEG_ROBOT)
+    min_pixels = 1  # the agent view's objects are small
 
     def _goal_status(self, goal: dict, frames: list[FrameView]) -> dict:
         latest = frames[-1]
@@ -137,35 +137,10 @@ class PerceivingArmReasoner(Perceiver):
         return {"complete": not missing, "evidence": f"R_{frames[-1].request_id}: {why}"[:300]}
 
     # ---- perception ----------------------------------------------------------------------------
-    def _view(self, frame: FrameView):
-        k = id(frame)
-        if k not in self._cache:
-            found = blobs(frame.segmentation, frame.depth, C.SEG_CABINET, C.SEG_ROBOT)
-            self._cache[k] = (frame, {c: b for c, b in found.items() if b.pixels >= MIN_PIXELS})
-        return self._cache[k][1]
-
     def _difficulty(self, blob: Blob) -> float:
         full = FULL_PIXELS if blob.code >= C.SEG_OBJECT_BASE else 4 * FULL_PIXELS
         return difficulty(blob, full, FAR_M)
 
-    def detect(self, frame: FrameView, code: int) -> Blob | None:
-        found = self._view(frame)
-        lapse = 1.0 - self.skill
-        own = found.get(code)
-        if own is not None and uniform(self.seed, "miss", own.summary()) < lapse * MISS_GAIN * self._difficulty(own):
-            own = None
-        best, best_u = own, 1.0
-        for other, blob in found.items():
-            sim = _confusability(code, other)
-            if sim <= 0.0:
-                continue
-            p = lapse * CONFUSE_GAIN * sim * (0.5 + 0.5 * self._difficulty(blob))
-            if own is not None:
-                p *= 0.5 * (1.0 + self._difficulty(own))
-            u = uniform(self.seed, "confuse", code, blob.summary(), None if own is None else own.summary())
-            if u < p and u < best_u:
-                best, best_u = blob, u
-        return best
 
     def _points(self, frame: FrameView, blob: Blob) -> np.ndarray:
         H, W = frame.segmentation.shape

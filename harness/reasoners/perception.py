@@ -107,14 +107,22 @@ def check_skill(skill: float) -> float:
     return float(skill)
 
 
+MISS_GAIN = 1.5  # miss probability = (1 - skill) * MISS_GAIN * difficulty
+CONFUSE_GAIN = 1.5  # confusion probability = (1 - skill) * CONFUSE_GAIN * similarity * (...)
+
+
 class Perceiver:
-    """What both worlds' perceiving reasoners share: one call, text-only planning, per-call caches.
-    Subclasses set ``planner`` (an object whose ``_plan`` parses the instruction text) and define
-    ``_goal_status`` / ``_task_status`` from the frames alone."""
+    """What both worlds' perceiving reasoners share: one call, text-only planning, per-call caches,
+    the detection of a target among its look-alikes. Subclasses set ``planner`` (an object whose
+    ``_plan`` parses the instruction text) and ``codes`` (the (first, last) semantic codes to find
+    blobs of, as ``blobs`` takes them), and define ``_difficulty(blob)``, ``_confusability(code,
+    other)`` and ``_goal_status`` / ``_task_status`` from the frames alone."""
 
     name = "perceiving"
     privileged = False  # never given the instance record or true poses
     planner = None
+    codes = (0, 0)
+    min_pixels = 2  # fewer and nothing is seen
 
     def __init__(self, skill: float = 0.8, seed: int = 0):
         self.skill = check_skill(skill)
@@ -132,3 +140,32 @@ class Perceiver:
         if kind == "task_status":
             return self._task_status(payload["remaining"], frames)
         raise ValueError(f"unknown reasoner query {kind!r}")
+
+    def _blobs(self, frame) -> dict:
+        """The frame's blobs by semantic code, found once per frame and call."""
+        k = id(frame)
+        if k not in self._cache:
+            found = blobs(frame.segmentation, frame.depth, *self.codes)
+            self._cache[k] = (frame, {c: b for c, b in found.items() if b.pixels >= self.min_pixels})
+        return self._cache[k][1]
+
+    def detect(self, frame, code: int) -> Blob | None:
+        """The blob this frame's viewer takes for the target: the target's own, a look-alike's, or
+        None (not in view, or missed)."""
+        found = self._blobs(frame)
+        lapse = 1.0 - self.skill
+        own = found.get(code)
+        if own is not None and uniform(self.seed, "miss", own.summary()) < lapse * MISS_GAIN * self._difficulty(own):
+            own = None
+        best, best_u = own, 1.0
+        for other, blob in found.items():
+            sim = self._confusability(code, other)
+            if sim <= 0.0:
+                continue
+            p = lapse * CONFUSE_GAIN * sim * (0.5 + 0.5 * self._difficulty(blob))
+            if own is not None:  # with the real one in view a look-alike fools it less
+                p *= 0.5 * (1.0 + self._difficulty(own))
+            u = uniform(self.seed, "confuse", code, blob.summary(), None if own is None else own.summary())
+            if u < p and u < best_u:
+                best, best_u = blob, u
+        return best

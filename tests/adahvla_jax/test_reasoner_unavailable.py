@@ -5,21 +5,11 @@ from __future__ import annotations
 
 import json
 
-import pytest
 
 from harness.llm import summarize_calls
-from tests.fake_chat_server import FakeChatServer, http_error
+from tests.fake_chat_server import http_error, server  # noqa: F401 - the fixture
 
 KEY = "sk-test-eval-SECRET-777"
-
-
-@pytest.fixture
-def server(monkeypatch):
-    for var in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(var, raising=False)
-    fake = FakeChatServer()
-    yield fake
-    fake.close()
 
 
 def test_an_evaluation_with_an_unreachable_reasoner_says_so(server, tmp_path):

@@ -14,7 +14,7 @@ from adapt.catalogue import BY_NAME
 from adapt.llm_agents import LLMAgents
 from adapt.loop import AdaptConfig
 from harness.llm import summarize_calls
-from tests.fake_chat_server import FakeChatServer, empty_choices, http_error, null_content, reply
+from tests.fake_chat_server import empty_choices, http_error, null_content, reply, server  # noqa: F401 - the fixture
 
 KEY = "sk-test-agents-SECRET-42"
 FIX = BY_NAME["progress-confirm-twice"]
@@ -33,15 +33,6 @@ WRONG = {"analysis": {"hypotheses": [{**HYP["hypotheses"][0], "evidence": 7}]},
          "assessment": {"targeted_effect": 3}}
 CMP = {"n": 2, "n_triggered": 1, "n_gated": 1, "targeted_effect": 0, "targeted_goal_effect": 0,
        "overall_effect": 0, "regressions": 0, "newly_exposed_failure": False, "rows": []}
-
-
-@pytest.fixture
-def server(monkeypatch):
-    for var in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):
-        monkeypatch.delenv(var, raising=False)
-    fake = FakeChatServer()
-    yield fake
-    fake.close()
 
 
 @pytest.fixture

@@ -11,7 +11,6 @@ from dataclasses import replace
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
-import pytest
 
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import make_reasoner

@@ -14,21 +14,12 @@ from harness.api import ReasonerError
 from harness.llm import CallLog, attach_call_log, summarize_calls
 from harness.reasoners.base import FrameView
 from harness.reasoners.openai_compat import PROMPTS_DIR, OpenAIReasoner
-from tests.fake_chat_server import FakeChatServer, empty_choices, http_error, null_content, reply
+from tests.fake_chat_server import empty_choices, http_error, null_content, reply, server  # noqa: F401 - the fixture
 
 KEY = "sk-test-SECRET-0987654321"
 GOOD = {"reached": False, "visible": True, "direction": "left", "evidence": "R_3: the door is left"}
 PAYLOAD = {"goal": {"instruction": "go to the door", "completion": "at the door", "target": "blue door"},
            "frames": [3]}
-
-
-@pytest.fixture
-def server(monkeypatch):
-    for var in ("http_proxy", "HTTP_PROXY", "all_proxy", "ALL_PROXY"):  # urllib would route 127.0.0.1 there
-        monkeypatch.delenv(var, raising=False)
-    fake = FakeChatServer()
-    yield fake
-    fake.close()
 
 
 def _frames():

@@ -91,10 +91,7 @@ def _c_program(env, executor, loco):
 
 class MjxSegment(MjxPlacement):
     def __init__(self, env, executor, loco):
-        self.env, self.executor = env, executor
-        self._run, self._frame, self._init = cached(_mjx_program, _program_key, env, executor, loco)
-        self.place_model()
-        self.params = place_params(executor, self.mesh)
+        super().__init__(env, executor, loco, _mjx_program, _program_key)
 
     def run(self, carry, query, ctx, active):
         # inputs in one canonical placement every call (outputs may come back placed otherwise),

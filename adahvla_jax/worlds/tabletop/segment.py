@@ -108,10 +108,7 @@ def _c_program(env, executor, ik):
 
 class MjxArmSegment(MjxPlacement):
     def __init__(self, env, executor, ik):
-        self.env, self.executor = env, executor
-        self._run, self._frame, self._init = cached(_mjx_program, _key, env, executor, ik)
-        self.place_model()
-        self.params = place_params(executor, self.mesh)
+        super().__init__(env, executor, ik, _mjx_program, _key)
 
     def run(self, carry, query, ctx, active):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
