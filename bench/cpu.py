@@ -15,7 +15,7 @@ import numpy as np
 
 from bench.common import HostLoad, Setup, constant_ctrl, median, now
 from envs_mjx.go2 import constants as C
-from executors.base import command
+from executors.base import COMMANDS
 
 _FULL = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
@@ -42,7 +42,7 @@ def timed_segment(seg, carry, query, ctx, active):
         es, action, _ = seg._act(es, sg, depth, query, first_tick_only(ctx, t), seg.params)
         action = np.asarray(action)  # waits for the jitted act
         b = now()
-        cmd = np.asarray(command(action)) * active[:, None]
+        cmd = COMMANDS[np.asarray(action)] * active[:, None]  # numpy: no op-by-op dispatch
         c = now()
         T["executor"] += b - a
         T["command"] += c - b

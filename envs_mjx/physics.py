@@ -144,12 +144,16 @@ class CPhysics:
         self._datas = [mujoco.MjData(model) for _ in range(self.nthread)]
         self._scratch = mujoco.MjData(model)
         self._rollout = rollout.Rollout(nthread=self.nthread)
+        self._inline = rollout.Rollout(nthread=0)  # on the calling thread: a few instances don't pay for the pool
         self.nstate = mujoco.mj_stateSize(model, _STATE)
         self.camera = camera
         self._geomgroup = np.array(camera.geomgroup, np.uint8)
 
     def close(self):
         self._rollout.close()
+        self._inline.close()
+        if getattr(self, "_threads", None) is not None:
+            self._threads.shutdown()
 
     def init(self, qpos: np.ndarray) -> np.ndarray:
         state = np.zeros((self.batch, self.nstate))
@@ -167,8 +171,13 @@ class CPhysics:
         if len(idx) == 0:
             return state
         models = [self.models[i] for i in idx]
-        control = np.repeat(np.asarray(ctrl, np.float64)[idx, None, :], nsub, axis=1)
-        out, _ = self._rollout.rollout(models, self._datas, state[idx], control)
+        control = np.ascontiguousarray(np.repeat(np.asarray(ctrl, np.float64)[idx, None, :], nsub, axis=1))
+        out = np.empty((len(idx), nsub, self.nstate))
+        sens = np.empty((len(idx), nsub, self.mj_model.nsensordata))
+        # shapes and dtypes are this method's own: the wrapper's per-model checks cost more than the steps
+        pool, datas = (self._inline, self._datas[:1]) if len(idx) <= 4 * self.nthread else (self._rollout, self._datas)
+        pool.rollout(models, datas, np.ascontiguousarray(state[idx]), control, skip_checks=True,
+                     nstep=nsub, state=out, sensordata=sens)
         # The C engine resets an instance whose accelerations blow up (time restarts at 0); mark
         # it as non-finite so the rollout engine fails that instance instead of teleporting it.
         expected = state[idx, 0] + nsub * self.mj_model.opt.timestep
@@ -185,26 +194,36 @@ class CPhysics:
         nq = self.mj_model.nq
         return state[:, 1 + nq:1 + nq + self.mj_model.nv]
 
-    def _kinematics(self, b, row):
-        d = self._scratch
-        mujoco.mj_setState(self.models[b], d, row, _STATE)
-        mujoco.mj_kinematics(self.models[b], d)
-        return d
-
     def cast(self, state, active: np.ndarray | None = None):
+        """The camera's rays for every active instance: geom ids [B, R] and distances [B, R], the
+        instances split over the rollout's threads (MuJoCo releases the GIL while it casts)."""
         cam = self.camera
         nray = len(cam.rays)
         gid = np.full((self.batch, nray), -1, np.int32)
         dist = np.full((self.batch, nray), cam.range)
-        for b in range(self.batch):
-            if active is not None and not active[b]:
-                continue
-            d = self._kinematics(b, state[b])
-            r = d.xmat[cam.body].reshape(3, 3)
-            origin = d.xpos[cam.body] + r @ cam.offset
-            vec = np.ascontiguousarray((cam.rays @ r.T).reshape(-1))
-            g, dd = gid[b], np.empty(nray)
-            mujoco.mj_multiRay(self.models[b], d, origin, vec, self._geomgroup, 1, cam.body, g, dd,
-                               None, nray, cam.range)
-            dist[b] = np.where(g < 0, cam.range, np.minimum(dd, cam.range))
+        todo = np.arange(self.batch) if active is None else np.flatnonzero(active)
+
+        def work(k):
+            d = self._datas[k]  # the rollout's per-thread data, idle between steps
+            for b in todo[k::self.nthread]:
+                mujoco.mj_setState(self.models[b], d, state[b], _STATE)
+                mujoco.mj_kinematics(self.models[b], d)
+                r = d.xmat[cam.body].reshape(3, 3)
+                origin = d.xpos[cam.body] + r @ cam.offset
+                vec = np.ascontiguousarray((cam.rays @ r.T).reshape(-1))
+                g, dd = gid[b], np.empty(nray)
+                mujoco.mj_multiRay(self.models[b], d, origin, vec, self._geomgroup, 1, cam.body, g, dd,
+                                   None, nray, cam.range)
+                dist[b] = np.where(g < 0, cam.range, np.minimum(dd, cam.range))
+        if self.nthread == 1 or len(todo) < 2:
+            for k in range(self.nthread):
+                work(k)
+        else:
+            list(self._pool().map(work, range(self.nthread)))
         return gid, dist
+
+    def _pool(self):
+        if getattr(self, "_threads", None) is None:
+            from concurrent.futures import ThreadPoolExecutor
+            self._threads = ThreadPoolExecutor(self.nthread, thread_name_prefix="cast")
+        return self._threads

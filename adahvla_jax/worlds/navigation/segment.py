@@ -25,7 +25,7 @@ from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key
 from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
-from executors.base import ACTIONS, Frames, command
+from executors.base import ACTIONS, COMMANDS, Frames, command
 
 ACTION = ActionSpec((), len(ACTIONS), "an index into executors.base.ACTIONS")
 
@@ -120,7 +120,7 @@ class CSegment:
         for t in range(C.TICKS_PER_DECISION):
             es, action, f = self._act(es, seg, depth, query, first_tick_only(ctx, t), self.params)
             fault |= np.asarray(f)
-            cmd = np.asarray(command(action)) * active[:, None]
+            cmd = COMMANDS[np.asarray(action)] * active[:, None]  # numpy: no op-by-op dispatch
             if getattr(self.loco, "open_loop", False):  # ctrl depends on the command only: one call a tick
                 u = np.asarray(self._ctrl(cmd, phys.qpos(state), phys.qvel(state)))
                 state = phys.step(state, u, env.nsub * env.steps_per_tick, active)
