@@ -51,6 +51,9 @@ class RolloutConfig:
     max_seconds: float = 180.0
     decision_timeout_s: float = 10.0
     harness_memory_mb: int = 2048
+    # calls one harness worker runs at once (its instances' decisions at a boundary overlap their
+    # reasoner round trips); each call's state and answers are its own, so the results don't change
+    harness_concurrency: int = 8
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 

@@ -139,7 +139,7 @@ class Batch:
         self.max_seconds = min(config.max_seconds, self.world.max_seconds)
         self.max_decisions = min(config.max_decisions, self.world.max_decisions)
         self.pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
-                                memory_mb=config.harness_memory_mb, sandbox=config.sandbox)
+                                memory_mb=config.harness_memory_mb, sandbox=config.sandbox, concurrency=config.harness_concurrency)
         self._pending = None
         self.timing["build (world, batch, initial state)"] += time.perf_counter() - t0
 
