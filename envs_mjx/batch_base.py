@@ -39,14 +39,23 @@ class CameraBatch:
         return self._frames(jnp, gid, dist, seg_table)
 
     def frames_host(self, state, active=None):
-        """The C engine's equivalent of frames_jax, in numpy."""
+        """The C engine's equivalent of frames_jax, in numpy (inactive rows: nothing hit)."""
         gid, dist = self.physics.cast(state, active)
-        return self._frames(np, gid, dist, self.seg_table)
+        if active is None or active.all():
+            return self._frames(np, gid, dist, self.seg_table)
+        rows = np.flatnonzero(active)
+        seg_r, depth_r, _ = self._frames(np, gid[rows], dist[rows], self.seg_table[rows])
+        seg = np.full((len(gid), *seg_r.shape[1:]), self.SEG_NONE, seg_r.dtype)
+        depth = np.full(seg.shape, self.physics.camera.range, depth_r.dtype)
+        seg[rows], depth[rows] = seg_r, depth_r
+        return seg, depth, gid
 
-    def rgb(self, gid: np.ndarray, depth: np.ndarray) -> np.ndarray:
-        """Host: a shaded RGB image [B, H, W, 3] uint8 from ray hits (flat colour, distance fog)."""
+    def rgb(self, gid: np.ndarray, depth: np.ndarray, rows=None) -> np.ndarray:
+        """Host: a shaded RGB image [n, H, W, 3] uint8 from ray hits (flat colour, distance fog) of
+        the instances ``rows`` (default: all B), gid / depth given for those rows only."""
         gid = np.asarray(gid)
-        col = np.take_along_axis(self.rgb_table, np.maximum(gid, 0)[..., None], axis=1)
+        table = self.rgb_table if rows is None else self.rgb_table[rows]
+        col = np.take_along_axis(table, np.maximum(gid, 0)[..., None], axis=1)
         fog = np.exp(-np.asarray(depth).reshape(gid.shape) / self.FALLOFF)[..., None]
         img = np.where(gid[..., None] >= 0, col * (self.AMBIENT + (1 - self.AMBIENT) * fog), self.SKY)
         h, w = self.config.height, self.config.width

@@ -52,7 +52,7 @@ class NavWorld:
 
     def views(self, R: int, t: float, live) -> dict:
         """FrameView per live instance at this boundary (the reasoner's and the harness's frame)."""
-        rgb = self.env.rgb(self.gid, self.depth)
+        rgb = dict(zip(live, self.env.rgb(self.gid[live], self.depth[live], live)))  # live rows only
         return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b],
                              {"odometry": _odometry(self.start[b], self.pose[b]), "speed": 0.0},
                              self.pose[b].copy()) for b in live}

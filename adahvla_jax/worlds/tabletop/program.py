@@ -57,7 +57,7 @@ class ArmWorld:
         self.done = np.where(mask[:, None], P.advance_stages(self.done, now, self.env.goals), self.done)
 
     def views(self, R: int, t: float, live) -> dict:
-        rgb = self.env.rgb(self.gid, self.depth)
+        rgb = dict(zip(live, self.env.rgb(self.gid[live], self.depth[live], live)))  # live rows only
         return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b], self._proprio(b), self.qpos[b].copy())
                 for b in live}
 
