@@ -134,7 +134,8 @@ def run(args) -> dict:
     import numpy as np
     srs = [d["success_rate"] for d in selected]
     top = {"success_rate": float(np.mean(srs)), "success_rate_sd": float(np.std(srs, ddof=1)) if len(srs) > 1 else 0.0,
-           "restarts": selected, "split": "test", "suite": args.suite}
+           "restarts": selected, "split": "test", "suite": args.suite,
+           "reference": _reference(args.out, restarts, bests)}
     atomic_write(out / "selected.json", json.dumps(top, indent=1))
     with timer.phase("report (paths plot, figures, html)"):
         if base.world.compare_plot:
@@ -162,19 +163,66 @@ def _score_test(restarts, bests, args, base) -> None:
     for folder, src, reps in wanted:
         if not (folder / "results.json").exists():
             todo.setdefault(_digest_of(src), []).append((folder, src, reps))
-    if not todo:
-        return
     for group in todo.values():
         group.sort(key=lambda x: -x[2])
     names = {f"t{i:02d}": d for i, d in enumerate(todo)}
     cfg = replace(base.config, split="test", rollout=replace(base.config.rollout, seed=args.seed))
-    build_run(cfg).score({n: todo[d][0][1] for n, d in names.items()}, {n: todo[d][0][0] for n, d in names.items()},
-                         label=f"test split: {len(names)} distinct candidates",
-                         repeats={n: todo[d][0][2] for n, d in names.items()})
+    run = build_run(cfg)
+    cands = {n: todo[d][0][1] for n, d in names.items()}
+    outs = {n: todo[d][0][0] for n, d in names.items()}
+    repeats = {n: todo[d][0][2] for n, d in names.items()}
+    reasoners = {}
+    for name, (src, reasoner) in _baselines(args, base, restarts[0]).items():  # in the same batch
+        folder = args.out / "baselines" / f"test_{name}"
+        if not (folder / "results.json").exists():
+            cands[name], outs[name], repeats[name] = src, folder, args.report_test_repeats
+            if reasoner is not None:
+                reasoners[name] = reasoner
+    if cands:
+        run.score(cands, outs, label=f"test split: {len(cands)} distinct candidates and baselines",
+                  repeats=repeats, reasoners=reasoners)
     for group in todo.values():
         (first, _, most), rest = group[0], group[1:]
         for folder, _, reps in rest:  # the same source and seeds: the same rollouts, repeat for repeat
             _subset(first, folder, reps, most)
+
+
+def _baselines(args, base, first) -> dict:
+    """The report's reference rows on the test split: the Single VLA and the oracle ceiling (the
+    Initial Harness with the privileged reasoner made error-free), at --report-test-repeats."""
+    if args.report_test_repeats <= 0:
+        return {}
+    from adahvla_jax.evaluate import make_reasoner
+    from adahvla_jax.worlds import ORACLE
+    out = {"single-vla": (base.harness("single-vla"), None)}
+    if ORACLE in base.world.reasoners:
+        cfg = replace(base.config, harness=replace(base.config.harness, reasoner=ORACLE, reasoner_error=0.0))
+        out["oracle"] = (first.source_path(first.graph.nodes[0]), make_reasoner(cfg, base.world, seed=args.seed))
+    return out
+
+
+def _reference(out: Path, restarts, bests) -> dict:
+    """Single VLA, Initial, Adapted (its instances' success pooled over restarts) and the oracle
+    ceiling on the test split: each SR with its 95 % bootstrap interval over the test instances,
+    and the paired differences (adapt.stats)."""
+    import numpy as np
+
+    from adapt.stats import bootstrap_sr, paired_bootstrap, per_instance
+
+    def load(folder: Path):
+        f = folder / "results.json"
+        return per_instance(json.loads(f.read_text())["per_instance"]) if f.exists() else None
+    adapted = [load(r.rdir / "test" / f"c{b['index']:02d}") for r, b in zip(restarts, bests)]
+    rows = {"Single VLA": load(out / "baselines" / "test_single-vla"),
+            "Initial": load(restarts[0].rdir / "test" / "all_c00") or load(restarts[0].rdir / "test" / "c00"),
+            "Adapted": {k: float(np.mean([a[k] for a in adapted])) for k in adapted[0]},
+            "oracle ceiling": load(out / "baselines" / "test_oracle")}
+    rows = {k: v for k, v in rows.items() if v}
+    srs = {k: {"success_rate": b["diff"], "low": b["low"], "high": b["high"], "n": b["n"]}
+           for k, b in ((k, bootstrap_sr(v)) for k, v in rows.items())}
+    pairs = (("Single VLA", "Initial"), ("Initial", "Adapted"), ("Single VLA", "Adapted"), ("Adapted", "oracle ceiling"))
+    return {"success_rate": srs, "differences": {f"{b} - {a}": paired_bootstrap(rows[a], rows[b])
+                                                 for a, b in pairs if a in rows and b in rows}}
 
 
 def _subset(src: Path, dst: Path, repeats: int, most: int) -> None:

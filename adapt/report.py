@@ -128,6 +128,24 @@ def _calls_table(out: Path) -> list[str]:
     return parts
 
 
+def _reference_table(ref: dict | None) -> list[str]:
+    """The test split's reference rows (selected.json "reference"), every SR with its interval."""
+    if not ref or not ref.get("success_rate"):
+        return []
+    pct = lambda v: f"{v * 100:+.1f}"  # noqa: E731
+    parts = ["<h2>Held-out test: against the baselines and the ceiling</h2><p>95 % bootstrap intervals over "
+             "the test instances (each instance's success averaged over its repeats; adapt.stats).</p>"
+             "<table border=1 cellpadding=4><tr><th>harness</th><th>test SR (%) [95 % CI]</th><th>instances</th></tr>"]
+    parts += [f"<tr><td>{html.escape(k)}</td><td>{r['success_rate'] * 100:.1f} [{r['low'] * 100:.1f}, "
+              f"{r['high'] * 100:.1f}]</td><td>{r['n']}</td></tr>" for k, r in ref["success_rate"].items()]
+    parts.append("</table><table border=1 cellpadding=4><tr><th>paired difference</th><th>points [95 % CI]</th>"
+                 "<th>interval excludes 0</th></tr>")
+    parts += [f"<tr><td>{html.escape(k)}</td><td>{pct(d['diff'])} [{pct(d['low'])}, {pct(d['high'])}]</td>"
+              f"<td>{'yes' if d['excludes_zero'] else 'no'}</td></tr>" for k, d in ref["differences"].items()]
+    parts.append("</table>")
+    return parts
+
+
 def _timing_table(out: Path) -> list[str]:
     """Where the run's wall time went, by phase (timings.json)."""
     f = out / "timings.json"
@@ -157,6 +175,7 @@ def write_report(out: Path) -> Path:
                      f"<td>{html.escape(' + '.join(r['revision_chain']) or 'initial')}</td>"
                      f"<td>{r['adapt_success_rate'] * 100:.1f}</td><td>{r['success_rate'] * 100:.1f}</td></tr>")
     parts.append("</table>")
+    parts += _reference_table(sel.get("reference"))
     rows = _ablation_rows(out)
     if rows:
         parts.append("<h2>Runs side by side (ablations)</h2><table border=1 cellpadding=4>"

@@ -174,7 +174,7 @@ WORLD = World(
     name="fake", suites={"fake-lh": "tests.fake_world:load"}, program="tests.fake_world:FakeProgram",
     default_executor="fake-vla", executors={"fake-vla": "tests.fake_world:FakeVLA"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": "tests.fake_world:reasoner", "openai": "adahvla_jax.worlds.navigation.spec:openai"},
+    reasoners={"grounded": "tests.fake_world:reasoner", "oracle": "tests.fake_world:reasoner", "openai": "adahvla_jax.worlds.navigation.spec:openai"},
     camera=(4, 1),
     metrics=(("SR (%)", "success_rate", True), ("goals (%)", "goal_fraction", True)),
     max_decisions=lambda suite: suite["max_decisions"])

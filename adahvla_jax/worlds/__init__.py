@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 REVISIONS = Path(__file__).resolve().parents[2] / "harness" / "revisions"
+ORACLE = "oracle"  # the name of a world's privileged reasoner (reads ground truth): ceilings only
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,8 @@ class World:
     program: str  # "module:attr" of the world program class (see module docstring)
     default_executor: str
     harnesses: dict  # "initial", "single-vla" -> path of a harness revision file
-    reasoners: dict  # reasoner name -> "module:attr" of a factory (HarnessConfig, seed, api_key) -> backend
+    reasoners: dict  # reasoner name -> "module:attr" of a factory (HarnessConfig, seed, api_key) -> backend;
+    # ORACLE, where given, is the privileged one that the reports' ceiling rows use
     camera: tuple  # default (width, height) of the camera the executor sees
     metrics: tuple  # ((column title, results key, shown as percent), ...); the first is the success rate
     max_decisions: Callable[[dict], int]  # decision cap of a suite

@@ -53,6 +53,14 @@ def test_adapt_runs_on_a_registered_world_end_to_end(tmp_path):
     graph = json.loads((out / "restart_0" / "graph.json").read_text())
     assert graph["done"] and len(graph["nodes"]) >= 2 and (out / "report.html").exists()
     assert "test split:" in p.stderr and "adapt split:" in p.stderr  # every phase shows progress, the test-split scoring too
+    # the reference rows: Single VLA, Initial, Adapted and the oracle ceiling, each with its interval
+    ref = top["reference"]
+    assert set(ref["success_rate"]) == {"Single VLA", "Initial", "Adapted", "oracle ceiling"}
+    for r in ref["success_rate"].values():
+        assert r["low"] <= r["success_rate"] <= r["high"] and r["n"] == len(load_suite("fake-lh")["splits"]["test"])
+    assert "Initial - Adapted" not in ref["differences"] and "Adapted - Initial" in ref["differences"]
+    html = (out / "report.html").read_text()
+    assert "against the baselines and the ceiling" in html and "oracle ceiling" in html
 
 
 SUITE_TEST = re.compile(r"""(startswith|==|!=|\bin\b)\s*\(?["'](navila|arena)-lh""")
