@@ -37,6 +37,9 @@ def summarize(outcomes, repeats: int, metrics: tuple) -> dict:
     # an unsuccessful rollout whose reasoner could not answer says so, whatever else ended it
     unavailable = [getattr(o, "reasoner_unavailable", 0) for o in outcomes]
     reasons.update("reasoner unavailable" for o, n in zip(outcomes, unavailable) if n and not o.metrics.get("success"))
+    from adahvla_jax.stats import bootstrap_sr, per_instance
+    ci = bootstrap_sr(per_instance((o.instance_id, o.metrics.get("success")) for o in outcomes)) if outcomes else None
+    out["success_rate_ci"] = [ci["low"], ci["high"]] if ci else None  # 95 %, instances resampled (stats)
     out.update({"repeats": repeats, "n_rollouts": len(outcomes),
                 "n_failed": int(sum(o.status == "failed" for o in outcomes)),
                 "failure_reasons": dict(reasons), "per_repeat": rows,
@@ -56,6 +59,10 @@ def print_table(results: dict) -> None:
     cols = get_world(results["world"]).metrics
     print("  " + "".join(f"{title:<16}" for title, _, _ in cols))
     print("  " + "".join(f"{f(key, pct):<16}" for _, key, pct in cols))
+    if results.get("success_rate_ci"):
+        lo, hi = results["success_rate_ci"]
+        print(f"  SR {results['success_rate'] * 100:.1f} % [{lo * 100:.1f}, {hi * 100:.1f}]: 95 % bootstrap interval "
+              "over instances (± above: SD over repeats)")
     if results["failure_reasons"]:
         print(f"  failures: {results['failure_reasons']}")
     if results.get("timing"):

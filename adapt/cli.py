@@ -204,10 +204,10 @@ def _baselines(args, base, first) -> dict:
 def _reference(out: Path, restarts, bests) -> dict:
     """Single VLA, Initial, Adapted (its instances' success pooled over restarts) and the oracle
     ceiling on the test split: each SR with its 95 % bootstrap interval over the test instances,
-    and the paired differences (adapt.stats)."""
+    and the paired differences (adahvla_jax.stats)."""
     import numpy as np
 
-    from adapt.stats import bootstrap_sr, paired_bootstrap, per_instance
+    from adahvla_jax.stats import bootstrap_sr, paired_bootstrap, per_instance
 
     def load(folder: Path):
         f = folder / "results.json"

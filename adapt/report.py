@@ -134,7 +134,7 @@ def _reference_table(ref: dict | None) -> list[str]:
         return []
     pct = lambda v: f"{v * 100:+.1f}"  # noqa: E731
     parts = ["<h2>Held-out test: against the baselines and the ceiling</h2><p>95 % bootstrap intervals over "
-             "the test instances (each instance's success averaged over its repeats; adapt.stats).</p>"
+             "the test instances (each instance's success averaged over its repeats; adahvla_jax.stats).</p>"
              "<table border=1 cellpadding=4><tr><th>harness</th><th>test SR (%) [95 % CI]</th><th>instances</th></tr>"]
     parts += [f"<tr><td>{html.escape(k)}</td><td>{r['success_rate'] * 100:.1f} [{r['low'] * 100:.1f}, "
               f"{r['high'] * 100:.1f}]</td><td>{r['n']}</td></tr>" for k, r in ref["success_rate"].items()]

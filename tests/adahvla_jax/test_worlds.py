@@ -23,6 +23,8 @@ def test_the_fake_world_runs_through_evaluate(tmp_path):
     assert res["world"] == "fake" and res["n_rollouts"] == 2 * len(load_suite("fake-lh")["splits"]["test"])
     assert res["metrics"] == ["success", "goal_fraction"] and res["n_failed"] == 0
     assert 0.5 < res["success_rate"] <= 1.0  # the initial harness plans the goals and confirms them
+    lo, hi = res["success_rate_ci"]  # every SR has its interval: instances resampled
+    assert 0.0 <= lo <= res["success_rate"] <= hi <= 1.0 and (lo < hi or res["success_rate"] in (0.0, 1.0))
     single = evaluate(replace(FAKE, harness=HarnessConfig(harness="single-vla")), None, show_progress=False)
     assert single["success_rate"] < res["success_rate"]  # the whole instruction: the nearer marker first
     saved = json.loads((tmp_path / "run" / "results.json").read_text())
