@@ -103,8 +103,15 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     add_cache_option(ap)
+    add_processes_option(ap)
     ap.add_argument("--no-progress", action="store_true")
     return ap
+
+
+def add_processes_option(ap) -> None:
+    ap.add_argument("--local-processes", type=int, default=0, metavar="N",
+                    help="C engine: split each large batch over N processes of this machine (default 0: one "
+                         "per core, at most 8; 1: one process); the results are the same either way")
 
 
 def add_cache_option(ap) -> None:
@@ -127,7 +134,8 @@ def config_from_args(args, process: int = 0, processes: int = 1):
                               reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,
                               reasoner_timeout=args.reasoner_timeout, reasoner_retries=args.reasoner_retries),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
-                              max_decisions=args.max_decisions, sandbox=args.sandbox),
+                              max_decisions=args.max_decisions, sandbox=args.sandbox,
+                              local_processes=args.local_processes),
         split=args.split, limit=args.limit, process=process, processes=processes)
 
 

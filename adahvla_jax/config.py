@@ -54,6 +54,9 @@ class RolloutConfig:
     # calls one harness worker runs at once (its instances' decisions at a boundary overlap their
     # reasoner round trips); each call's state and answers are its own, so the results don't change
     harness_concurrency: int = 8
+    # C engine: a batch split over this many local processes (0: one per core; 1: one process);
+    # the results are the same either way (adahvla_jax.local_pool)
+    local_processes: int = 0
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 

@@ -18,7 +18,7 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from adahvla_jax.cli import add_cache_option, positive_int
+from adahvla_jax.cli import add_cache_option, add_processes_option, positive_int
 from adapt.graph import atomic_write
 
 
@@ -69,6 +69,7 @@ def build_parser():
     ap.add_argument("--merge-evidence-hypotheses", action="store_true",
                     help="ablation: observations and explanations in one list")
     add_cache_option(ap)
+    add_processes_option(ap)
     return ap
 
 
@@ -81,7 +82,7 @@ def _configs(args):
                        single_agent=args.single_agent, merge_evidence_hypotheses=args.merge_evidence_hypotheses)
     ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend()),
                       executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(reasoner_error=args.reasoner_error),
-                      rollout=RolloutConfig(seed=args.seed))
+                      rollout=RolloutConfig(seed=args.seed, local_processes=args.local_processes))
     return acfg, ecfg
 
 

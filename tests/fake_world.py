@@ -176,5 +176,4 @@ WORLD = World(
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
     reasoners={"grounded": "tests.fake_world:reasoner", "oracle": "tests.fake_world:reasoner", "openai": "adahvla_jax.worlds.navigation.spec:openai"},
     camera=(4, 1),
-    metrics=(("SR (%)", "success_rate", True), ("goals (%)", "goal_fraction", True)),
-    max_decisions=lambda suite: suite["max_decisions"])
+    metrics=(("SR (%)", "success_rate", True), ("goals (%)", "goal_fraction", True)))

@@ -78,9 +78,16 @@ class Run:
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
         total = min(cfg.rollout.max_decisions, self.world.max_decisions(self.suite))
         t0, timing = time.perf_counter(), {}
+        from adahvla_jax.local_pool import run_split, shares
+        split = shares(cfg.env.backend, len(items), cfg.rollout.local_processes, offline=calls is None)
         with bar(total, f"{label} x {len(items)}", "boundary", show_progress) as b:
-            outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
-                                 cfg.rollout, evidence, lambda R, n_active: b.update(1, active=n_active), timing)
+            progress = lambda R, n_active: b.update(1, active=n_active)  # noqa: E731
+            if split > 1:
+                outcomes, split = run_split(split, self.world, items, self.suite, cfg.env, self.executor, revisions,
+                                     self.reasoner, cfg.rollout, dirs if evidence else None, progress, timing)
+            else:
+                outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
+                                     cfg.rollout, evidence, progress, timing)
         wall = time.perf_counter() - t0
         sandbox = sandbox_info() if cfg.rollout.sandbox == "auto" else {"mode": cfg.rollout.sandbox}
         timing["other (loop bookkeeping, summaries)"] = round(wall - sum(timing.values()), 3)
@@ -95,7 +102,7 @@ class Run:
                             "harness_digest": digests[name], "wall_seconds": round(wall, 2), "timing": timing,
                             "batch": len(items), "config": to_json(own),
                             "executor": describe_executor(executor_name(cfg, self.world), self.executor)})
-            results["sandbox"] = sandbox
+            results["sandbox"], results["local_processes"] = sandbox, split
             if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
                 results["reasoner_calls"] = calls.summary()
             if outs.get(name):

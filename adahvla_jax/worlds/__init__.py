@@ -23,6 +23,11 @@ REVISIONS = Path(__file__).resolve().parents[2] / "harness" / "revisions"
 ORACLE = "oracle"  # the name of a world's privileged reasoner (reads ground truth): ceilings only
 
 
+def suite_max_decisions(suite: dict) -> int:
+    """The decision cap a suite states (``max_decisions``): the default of World.max_decisions."""
+    return suite["max_decisions"]
+
+
 @dataclass(frozen=True)
 class World:
     name: str
@@ -34,7 +39,8 @@ class World:
     # ORACLE, where given, is the privileged one that the reports' ceiling rows use
     camera: tuple  # default (width, height) of the camera the executor sees
     metrics: tuple  # ((column title, results key, shown as percent), ...); the first is the success rate
-    max_decisions: Callable[[dict], int]  # decision cap of a suite
+    # decision cap of a suite; module-level functions only (a World travels to local processes by pickle)
+    max_decisions: Callable[[dict], int] = suite_max_decisions
     executors: dict = field(default_factory=dict)  # executors this world provides: name -> "module:attr"
     executor_kwargs: str = ""  # "module:attr" (executor name, EvalConfig) -> kwargs for make_executor
     plot: str = ""  # "module:attr" (out folder, suite, results) -> None: the world's figure of a run

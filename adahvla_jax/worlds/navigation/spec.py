@@ -49,7 +49,6 @@ WORLD = World(
     camera=(40, 30),
     metrics=(("SR (%)", "success_rate", True), ("SPL (%)", "spl", True), ("NE (m)", "navigation_error", False),
              ("OSR (%)", "oracle_success", True), ("PL (m)", "path_length", False)),
-    max_decisions=lambda suite: suite["max_decisions"],
     executor_kwargs=f"{__name__}:executor_kwargs",
     plot=f"{__name__}:plot",
     compare_plot="adahvla_jax.worlds.navigation.plots:plot_trajectories",

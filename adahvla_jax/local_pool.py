@@ -1,0 +1,149 @@
+"""A C-engine batch split over local processes: the whole rollout pipeline on every core.
+
+On the C engine a batch's physics and camera rays run over threads, but each executor tick's JAX
+call, the per-step Python around the engine and the harness round trips run on one core. So a
+large batch is split into shares, one per process: the calling process rolls out the first share,
+spawned worker processes (started once, reused by every later batch) the others, each with its
+own harness workers and one engine thread per core it stands for. A rollout depends only on its
+own item (seed, instance, repeat, harness): the C engine batch is padded to a multiple of 64 in
+every share (engine.padding) so each instance's arithmetic is that of the unsplit batch, and the
+outcomes come back in the items' order, so the results are those of one process, bit for bit
+(tests/adahvla_jax/test_local_pool.py).
+
+Not split: MJX batches (one device program), batches under two shares of MIN_SHARE items, and
+batches whose reasoner logs LLM calls (a remote endpoint's client stays in one process).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import pickle
+import queue
+import threading
+from concurrent.futures import ProcessPoolExecutor
+
+MIN_SHARE = 8  # items: smaller shares cost more in start-up than they save
+MAX_PROCESSES = 8
+
+_pool: ProcessPoolExecutor | None = None
+_pool_size = 0
+_progress: mp.Queue | None = None
+_worker_progress = None  # in a worker: the queue its shares report boundaries to
+
+
+def cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def shares(backend: str, n_items: int, requested: int, offline: bool) -> int:
+    """How many processes a batch is split over: ``requested`` (0: one per core, at most
+    MAX_PROCESSES), fewer where a share would hold under MIN_SHARE items; 1 where it is not split."""
+    if backend != "mujoco" or not offline:
+        return 1
+    want = requested or min(cores(), MAX_PROCESSES)
+    return max(1, min(want, n_items // MIN_SHARE))
+
+
+def _init(progress: mp.Queue, cache_dir: str) -> None:
+    global _worker_progress
+    _worker_progress = progress
+    from envs_mjx.jax_setup import compilation_cache
+    compilation_cache(cache_dir or None)
+
+
+def _run_share(blob: bytes):
+    """In a worker: one share of a batch (pickled by the caller); its outcomes and timing."""
+    from adahvla_jax.engine import run_batch
+    from adahvla_jax.evidence import EvidenceLog
+    from adahvla_jax.worlds import register_world
+    token, world, items, suite, env_config, executor, revisions, reasoner, rollout, dirs = pickle.loads(blob)
+    register_world(world)  # a world registered at run time in the caller (module:attr or a test's)
+    evidence = EvidenceLog(dirs, items) if dirs else None
+    timing: dict = {}
+    outcomes = run_batch(items, suite, env_config, executor, revisions, reasoner, rollout, evidence,
+                         lambda R, n: _worker_progress.put((token, R, n)), timing)
+    return outcomes, timing
+
+
+def _get_pool(n: int) -> tuple[ProcessPoolExecutor, mp.Queue]:
+    global _pool, _pool_size, _progress
+    if _pool is None or _pool_size < n:
+        if _pool is not None:
+            _pool.shutdown(wait=True)
+        import jax
+        ctx = mp.get_context("spawn")  # never fork a process that runs JAX's threads
+        _progress = ctx.Queue()
+        _pool = ProcessPoolExecutor(n, mp_context=ctx, initializer=_init,
+                                    initargs=(_progress, jax.config.jax_compilation_cache_dir or ""))
+        _pool_size = n
+    return _pool, _progress
+
+
+def shutdown() -> None:
+    global _pool, _pool_size
+    if _pool is not None:
+        _pool.shutdown(wait=False, cancel_futures=True)
+    _pool, _pool_size = None, 0
+
+
+def run_split(n: int, world, items, suite, env_config, executor, revisions, reasoner, rollout,
+              dirs, progress=None, timing: dict | None = None) -> tuple[list, int]:
+    """``engine.run_batch`` over n processes (this one included): the outcomes in the items' order,
+    and how many processes ran them (1 where the world or executor cannot be pickled).
+    ``progress(R, n_active)`` sees the furthest boundary any share has reached and the live
+    instances over all shares."""
+    from dataclasses import replace
+
+    from adahvla_jax.engine import run_batch
+    from adahvla_jax.evidence import EvidenceLog
+    threads = max(1, (env_config.nthread or cores()) // n)
+    env_config = replace(env_config, nthread=threads)
+    parts = [list(range(k, len(items), n)) for k in range(n)]  # interleaved: the shares' lengths alike
+    try:  # everything a share needs, or run unsplit (a world or executor that cannot travel)
+        blobs = [pickle.dumps((k, world, [items[i] for i in idx], suite, env_config, executor, revisions, reasoner,
+                               rollout, [dirs[i] for i in idx] if dirs else None)) for k, idx in enumerate(parts)]
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return run_batch(items, suite, replace(env_config, nthread=threads * n), executor, revisions, reasoner,
+                         rollout, EvidenceLog(dirs, items) if dirs else None, progress, timing), 1
+    pool, progress_q = _get_pool(n - 1)
+    futures = [pool.submit(_run_share, blob) for blob in blobs[1:]]
+    live = {k: len(idx) for k, idx in enumerate(parts)}
+    reached = {k: -1 for k in live}
+    lock = threading.Lock()
+
+    def report(k, R, n_active):
+        with lock:
+            reached[k], live[k] = R, n_active
+            if progress is not None and R > max(v for j, v in reached.items() if j != k):
+                progress(R, sum(live.values()))
+    stop = threading.Event()
+
+    def drain():
+        while not stop.is_set():
+            try:
+                report(*progress_q.get(timeout=0.2))
+            except queue.Empty:
+                pass
+    t = threading.Thread(target=drain, daemon=True)
+    t.start()
+    try:
+        mine = [items[i] for i in parts[0]]
+        evidence = EvidenceLog([dirs[i] for i in parts[0]], mine) if dirs else None
+        own_timing: dict = {}
+        first = run_batch(mine, suite, env_config, executor, revisions, reasoner, rollout, evidence,
+                          lambda R, n_active: report(0, R, n_active), own_timing)
+        rest = [f.result() for f in futures]
+    finally:
+        stop.set()
+        t.join()
+    out = [None] * len(items)
+    for idx, outcomes in zip(parts, [first] + [r[0] for r in rest]):
+        for i, o in zip(idx, outcomes):
+            out[i] = o
+    if timing is not None:  # this process's share; the others ran beside it
+        timing.update(own_timing)
+    return out, n

@@ -1,0 +1,33 @@
+"""A C-engine batch split over local processes gives the results of one process, bit for bit."""
+
+import json
+from dataclasses import replace
+
+from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
+from adahvla_jax.evaluate import evaluate
+from adahvla_jax.local_pool import MIN_SHARE, shares
+from adahvla_jax.worlds import load_suite
+
+FAKE = EvalConfig(env=EnvConfig(suite="fake-lh", backend="mujoco"), split="test",
+                  rollout=RolloutConfig(repeats=2, max_decisions=20))
+
+
+def test_a_split_batch_equals_one_process(tmp_path):
+    one = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1)), tmp_path / "one", show_progress=False)
+    two = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=2)), tmp_path / "two", show_progress=False)
+    assert one["local_processes"] == 1 and two["local_processes"] == 2
+    assert one["per_instance"] == two["per_instance"] and one["success_rate"] == two["success_rate"]
+    n = 2 * len(load_suite("fake-lh")["splits"]["test"])
+    for run in ("one", "two"):  # every rollout's evidence, whichever process wrote it
+        assert len(list((tmp_path / run / "evidence").glob("*.msgpack"))) == n
+    a = sorted(p.name for p in (tmp_path / "one" / "evidence").iterdir())
+    assert a == sorted(p.name for p in (tmp_path / "two" / "evidence").iterdir())
+    assert json.loads((tmp_path / "two" / "results.json").read_text())["n_rollouts"] == n
+
+
+def test_what_is_not_split():
+    assert shares("mjx", 1000, 0, offline=True) == 1  # one device program
+    assert shares("mujoco", 1000, 0, offline=False) == 1  # an LLM reasoner's client stays in one process
+    assert shares("mujoco", 2 * MIN_SHARE - 1, 4, offline=True) == 1  # shares too small to pay
+    assert shares("mujoco", 1000, 1, offline=True) == 1
+    assert shares("mujoco", 1000, 3, offline=True) == 3
