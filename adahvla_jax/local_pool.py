@@ -20,8 +20,10 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import sys
 import threading
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 MIN_SHARE = 8  # items: smaller shares cost more in start-up than they save
 MAX_PROCESSES = 8
@@ -136,7 +138,18 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
         own_timing: dict = {}
         first = run_batch(mine, suite, env_config, executor, revisions, reasoner, rollout, evidence,
                           lambda R, n_active: report(0, R, n_active), own_timing)
-        rest = [f.result() for f in futures]
+        rest = []
+        for k, f in enumerate(futures, start=1):
+            try:
+                rest.append(f.result())
+            except BrokenProcessPool as e:  # a worker died (killed, out of memory): its share runs here
+                print(f"warning: local process of share {k} died ({e}); rolling its share out here", file=sys.stderr)
+                shutdown()
+                idx = parts[k]
+                share_t: dict = {}
+                rest.append((run_batch([items[i] for i in idx], suite, env_config, executor, revisions, reasoner,
+                                       rollout, EvidenceLog([dirs[i] for i in idx], [items[i] for i in idx])
+                                       if dirs else None, None, share_t), share_t))
     finally:
         stop.set()
         t.join()

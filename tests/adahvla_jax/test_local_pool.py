@@ -31,3 +31,22 @@ def test_what_is_not_split():
     assert shares("mujoco", 2 * MIN_SHARE - 1, 4, offline=True) == 1  # shares too small to pay
     assert shares("mujoco", 1000, 1, offline=True) == 1
     assert shares("mujoco", 1000, 3, offline=True) == 3
+
+
+def test_a_dead_local_process_loses_nothing(tmp_path, monkeypatch, capfd):
+    """A worker process that dies mid-batch (killed, out of memory): its share is rolled out in the
+    calling process, and the results are still those of one process."""
+    import adahvla_jax.local_pool as lp
+    one = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1)), None, show_progress=False)
+    monkeypatch.setattr(lp, "_run_share", _die)
+    lp.shutdown()  # a fresh pool, whose workers run the patched function
+    try:
+        two = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=2)), None, show_progress=False)
+    finally:
+        lp.shutdown()
+    assert two["per_instance"] == one["per_instance"] and "died" in capfd.readouterr().err
+
+
+def _die(blob):
+    import os
+    os._exit(9)
