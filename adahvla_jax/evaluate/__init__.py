@@ -79,7 +79,8 @@ class Run:
         total = min(cfg.rollout.max_decisions, self.world.max_decisions(self.suite))
         t0, timing = time.perf_counter(), {}
         from adahvla_jax.local_pool import run_split, shares
-        split = shares(cfg.env.backend, len(items), cfg.rollout.local_processes, offline=calls is None)
+        remote = any(hasattr(r, "call_log") for r in [self.reasoner, *reasoners.values()])  # an LLM client
+        split = shares(cfg.env.backend, len(items), cfg.rollout.local_processes, offline=not remote)
         with bar(total, f"{label} x {len(items)}", "boundary", show_progress) as b:
             progress = lambda R, n_active: b.update(1, active=n_active)  # noqa: E731
             if split > 1:
