@@ -222,9 +222,11 @@ class Batch:
             self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
         # a world whose segment checks the executor's output names the instances it failed
         fault = getattr(self.world, "executor_fault", None)
+        broken = getattr(self.executor, "fault_reason", None)  # a policy faulty for every instance (its output)
         for b in np.flatnonzero(was_active):
             if not finite[b]:
-                what = (f"executor: non-finite output at R_{R} from {self.executor.name!r}"
+                what = ((f"executor: {broken} (at R_{R})" if broken else
+                         f"executor: non-finite output at R_{R} from {self.executor.name!r}")
                         if fault is not None and fault[b] else
                         f"physics: non-finite or diverged state in the segment after R_{R}")
                 self.fail(b, "failed", f"{what} (t={t:.1f}-{t + dt:.1f} s)")

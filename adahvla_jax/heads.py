@@ -10,6 +10,10 @@ with the world's keywords that its signature names (all of them where it takes `
 - ``checkpoint``: the ``--checkpoint`` path, only when one is given (a factory that names no
   ``checkpoint`` then gets an error).
 
+A factory may also return an openpi-style policy object (``infer(obs) -> {"actions": ...}`` and
+``tokenize``; executors.openpi): it is wrapped for the world's ``policy_io`` (interface v2, chunks
+executed with replanning: executors.chunked).
+
 Anything that goes wrong while loading is one error naming the executor (and the path, where one
 is at fault): ValueError, FileNotFoundError or ImportError, what the CLI reports in a line.
 """
@@ -76,8 +80,27 @@ def build_executor(cfg, world: World, spec: str) -> Any:
         raise FileNotFoundError(f"executor {spec!r}: {e}") from None
     except Exception as e:  # noqa: BLE001 - a user's factory may raise anything; say whose it was
         raise ValueError(f"executor {spec!r}: its factory {target} raised {type(e).__name__}: {e}") from None
+    from executors.openpi import is_policy
+    if is_policy(executor):
+        executor = wrap_policy(executor, world, spec)
     check_executor(executor, spec, world, cfg)
     return executor
+
+
+def wrap_policy(policy, world: World, spec: str):
+    """An openpi-style policy object (``infer``, no ``act``) as the executor of this world."""
+    from executors.openpi import openpi_executor
+    if not world.policy_io:
+        raise ValueError(f"executor {spec!r} is a policy object (infer -> actions), but the {world.name} world "
+                         "declares no policy_io (executors.base.PolicyIO) to run it with")
+    for m in ("tokenize",):
+        if not callable(getattr(policy, m, None)):
+            raise ValueError(f"executor {spec!r}: its policy object {type(policy).__name__} has no {m}(text) "
+                             "(its own tokenizer: text -> int tokens [L], one length for every text)")
+    try:
+        return openpi_executor(policy, load(world.policy_io), name=getattr(policy, "name", None) or spec)
+    except ValueError as e:
+        raise ValueError(f"executor {spec!r}: {e}") from None
 
 
 def check_executor(executor, spec: str, world: World, cfg) -> None:

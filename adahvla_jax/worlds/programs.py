@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from adahvla_jax.sharding import local_mesh, shard
+from adahvla_jax.worlds.vision import looks
 from adahvla_jax.worlds.executor_io import place_params
 from executors.base import Context
 
@@ -43,11 +44,12 @@ class MjxPlacement:
     """Where an MJX segment's arrays live: on several local devices the batch is sharded over
     them (adahvla_jax.sharding), else everything is committed to the one device. A world's MJX
     segment builds (or reuses) its program for (env, executor, driver) here and places the model,
-    the segmentation table and the executor's weights."""
+    the segmentation table, the executor's weights and its cameras' looks (adahvla_jax.worlds.vision).
+    ``build`` returns (segment, frame, init, renderers)."""
 
     def __init__(self, env, executor, driver, build, keyfn):
         self.env, self.executor = env, executor
-        self._run, self._frame, self._init = cached(build, keyfn, env, executor, driver)
+        self._run, self._frame, self._init, self._rends = cached(build, keyfn, env, executor, driver)
         self.place_model()
         self.params = place_params(executor, self.mesh)
 
@@ -60,6 +62,7 @@ class MjxPlacement:
         self.mesh = local_mesh(self.env.batch)
         self.model = self._place(self.env.physics.model, self.env.physics.model_axes)
         self.seg_table = self._place(jnp.asarray(self.env.seg_table, jnp.int16))
+        self.looks = self._place(looks(self.env, self._rends))  # {} unless the executor asks for images
 
     def _place(self, tree, axes=None):
         if self.mesh is None:

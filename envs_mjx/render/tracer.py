@@ -85,9 +85,11 @@ class Renderer:
         return looks(self.scene, self.model, batch, fields, seg_table)
 
     # ---- the traced part ------------------------------------------------------------------------
-    def render(self, lk: Looks, geom_xpos, geom_xmat, body_xpos, body_xmat) -> Frames:
+    def render(self, lk: Looks, geom_xpos, geom_xmat, body_xpos, body_xmat, active=None) -> Frames:
         """Frames of a batch from its kinematics: geom_xpos [B, ngeom, 3], geom_xmat [B, ngeom, 3, 3]
-        (or [..., 9]), the camera body's xpos [B, 3] and xmat [B, 3, 3] (or [B, 9])."""
+        (or [..., 9]), the camera body's xpos [B, 3] and xmat [B, 3, 3] (or [B, 9]). ``active`` [B]
+        bool: trace only those, one after the other (zeros elsewhere): on a CPU host, where a C-engine
+        batch carries padding and finished instances."""
         import jax
         import jax.numpy as jnp
         b = geom_xpos.shape[0]
@@ -96,7 +98,12 @@ class Renderer:
                 jnp.asarray(body_xpos, jnp.float32), jnp.asarray(body_xmat, jnp.float32).reshape(b, 3, 3))
         chunk = self.config.chunk or self.auto_chunk(jax.default_backend())
         with physics_precision():
-            if chunk < b:
+            if active is not None:
+                shapes = jax.eval_shape(self._one, *(x[0] for x in args))
+                blank = lambda: jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)  # noqa: E731
+                out = jax.lax.map(lambda a: jax.lax.cond(a[0], lambda: self._one(*a[1:]), blank),
+                                  (jnp.asarray(active, bool), *args))
+            elif chunk < b:
                 out = jax.lax.map(lambda a: self._one(*a), args, batch_size=chunk)
             else:
                 out = jax.vmap(self._one)(*args)

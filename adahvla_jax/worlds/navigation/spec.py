@@ -53,4 +53,5 @@ WORLD = World(
     plot=f"{__name__}:plot",
     compare_plot="adahvla_jax.worlds.navigation.plots:plot_trajectories",
     prompts="navigation",
+    policy_io="adahvla_jax.worlds.navigation.segment:POLICY_IO",
 )

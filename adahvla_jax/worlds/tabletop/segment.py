@@ -11,6 +11,10 @@ targets, and physics holds them for ``nsub`` steps.
 
 Programs are cached like the navigation segment's (adahvla_jax.worlds.navigation.segment): another batch of
 instances or another harness revision never recompiles.
+
+An executor with ``vision`` (interface v2) also gets, at each tick, the agent view's and the wrist
+camera's lit RGB (``CAMERAS``, adahvla_jax.worlds.vision) for the tick's control steps; ``POLICY_IO``
+is what a v2 policy is given (images, the 9 joint positions) and returns (7-D actions) here.
 """
 
 from __future__ import annotations
@@ -21,15 +25,31 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
 from envs_mjx.physics import sane
-from executors.base import Frames
+from executors.base import Frames, PolicyIO
 
 TICKS = C.DECISION_STEPS // C.TICK_STEPS
 PROPRIO = 9  # 7 arm joints, 2 finger slides (the first qpos entries)
 ACTION = ActionSpec((7,), 0, "end-effector delta (3 position, 3 rotation) and gripper, per instance")
+CAMERAS = {"image": lambda env, size: _render_cameras().panda_agentview(size),
+           "wrist_image": lambda env, size: _render_cameras().panda_wrist(size)}
+POLICY_IO = PolicyIO("tabletop", tuple(CAMERAS), PROPRIO, 7, False,
+                     what="per chunk entry the 7-D action (dx, dy, dz, drx, dry, drz, gripper) of one control step")
+
+
+def _render_cameras():
+    from envs_mjx.render import cameras
+    return cameras
+
+
+def running_skill(es):
+    """[B] the executor's running skill (executors.skills.SKILLS); idle for one without skills (a policy)."""
+    skill = getattr(es, "skill", None)
+    return skill.skill if skill is not None else jnp.zeros(es.stopped.shape, jnp.int32)
 
 
 @dataclass
@@ -53,7 +73,7 @@ class ArmBoundary:
 def _key(env, executor, ik):
     c = env.config
     return ("arm", c.backend, c.camera, c.width, c.height, env.batch, env.nsub, *executor_key(executor),
-            ik.name)
+            ik.name, V.vision_key(executor))
 
 
 def ee_pose(qpos):
@@ -65,17 +85,19 @@ def ee_pose(qpos):
 
 def _mjx_program(env, executor, ik):
     physics = env.physics
+    rends = V.renderers(env, executor, CAMERAS)
 
-    def segment(model, seg_table, data, es, frame, query, ctx, active, params):
+    def segment(model, seg_table, data, es, frame, query, ctx, active, params, looks):
         TRACES["count"] += 1
 
         def tick(carry, k):
             data, es, seg, depth = carry
+            images = V.render_jax(rends, looks, data)
 
             def control(c, j):
                 d, es = c
                 es, action, fault = checked_act(executor, params, ACTION, es,
-                                                Frames(seg, depth, d.qpos[:, :PROPRIO], j == 0), query,
+                                                Frames(seg, depth, d.qpos[:, :PROPRIO], j == 0, images), query,
                                                 first_tick_only(ctx, k * C.TICK_STEPS + j), k)
                 u = ik.ctrl(action, d.qpos, d.qvel)
                 # finished instances step on (cheaper than masking): the host keeps their state
@@ -83,27 +105,29 @@ def _mjx_program(env, executor, ik):
                 return (physics.step(model, d, u, env.nsub), es), fault
             (data, es), faults = jax.lax.scan(control, (data, es), jnp.arange(C.TICK_STEPS))
             seg, depth, gid = env.frames_jax(model, data, seg_table)
-            return (data, es, seg, depth), (es.skill.skill, ee_pose(data.qpos), gid, faults.any(0))
+            return (data, es, seg, depth), (running_skill(es), ee_pose(data.qpos), gid, faults.any(0))
 
         seg0, depth0, _ = frame
         (data, es, seg, depth), (sk, poses, gids, faults) = jax.lax.scan(tick, (data, es, seg0, depth0),
                                                                          jnp.arange(TICKS))
         return data, es, (seg, depth, gids[-1]), sk, poses, (sane(data.qpos, data.qvel, jnp), faults.any(0))
 
-    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env))
+    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env), rends)
 
 
 def _c_program(env, executor, ik):
-    def control(es, seg, depth, qpos, qvel, query, ctx, fresh, params):
+    rends = V.renderers(env, executor, CAMERAS)
+
+    def control(es, seg, depth, qpos, qvel, query, ctx, fresh, params, images):
         TRACES["count"] += 1
-        es, action, fault = checked_act(executor, params, ACTION, es, Frames(seg, depth, qpos[:, :PROPRIO], fresh),
-                                        query, ctx, 0)
+        es, action, fault = checked_act(executor, params, ACTION, es,
+                                        Frames(seg, depth, qpos[:, :PROPRIO], fresh, images), query, ctx, 0)
         return es, ik.ctrl(action, qpos, qvel), fault
 
     def ee(qpos):
         TRACES["count"] += 1
         return ee_pose(qpos)
-    return jax.jit(control), jax.jit(ee)
+    return jax.jit(control), jax.jit(ee), rends, V.host_programs(rends, TRACES)
 
 
 class MjxArmSegment(MjxPlacement):
@@ -113,7 +137,7 @@ class MjxArmSegment(MjxPlacement):
     def run(self, carry, query, ctx, active):
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, sk, poses, (sane_, fault) = self._run(self.model, self.seg_table, data, es, frame, query,
-                                                               ctx, active, self.params)
+                                                               ctx, active, self.params, self.looks)
         sk, poses, seg, depth, gid, qpos, stopped, failed, sane_, fault = (np.asarray(x) for x in jax.device_get(
             (sk, poses, *frame, data.qpos, es.stopped, es.failed, sane_, fault)))
         return (data, es, frame), ArmBoundary(sk, poses, seg, depth, gid, qpos, stopped, failed, sane_ & ~fault, fault)
@@ -122,8 +146,9 @@ class MjxArmSegment(MjxPlacement):
 class CArmSegment:
     def __init__(self, env, executor, ik):
         self.env, self.executor = env, executor
-        self._control, self._ee = cached(_c_program, _key, env, executor, ik)
+        self._control, self._ee, self._rends, self._render = cached(_c_program, _key, env, executor, ik)
         self.params = place_params(executor)
+        self.looks = V.looks(env, self._rends)
 
     def init(self, seed):
         return c_init(self.env, self.executor, seed)
@@ -133,13 +158,15 @@ class CArmSegment:
         state, es, (seg, depth, gid) = carry
         skills, poses, fault = [], [], np.zeros(env.batch, bool)
         for k in range(TICKS):
+            images = V.render_c(self._rends, self._render, self.looks, phys, state, active)
             for j in range(C.TICK_STEPS):
                 es, u, f = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
-                                         first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0), self.params)
+                                         first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0), self.params,
+                                         images)
                 fault |= np.asarray(f)
                 state = phys.step(state, np.asarray(u), env.nsub, active)
             seg, depth, gid = env.frames_host(state, active)
-            skills.append(np.asarray(es.skill.skill))
+            skills.append(np.asarray(running_skill(es)))
             poses.append(np.asarray(self._ee(phys.qpos(state))))
         qpos = np.array(phys.qpos(state))
         finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state)) & ~fault

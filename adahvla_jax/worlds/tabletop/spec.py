@@ -54,4 +54,5 @@ WORLD = World(
     max_decisions=max_decisions,
     executor_kwargs=f"{__name__}:executor_kwargs",
     prompts="tabletop",
+    policy_io="adahvla_jax.worlds.tabletop.segment:POLICY_IO",
 )
