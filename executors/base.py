@@ -79,7 +79,10 @@ class Executor(Protocol):
     - ``describe() -> dict``: what results.json records of it (checkpoint path, ...); the
       evaluator adds the digest of ``params``;
     - ``state.fault`` [B] bool: its own output was non-finite (a discrete head's logits, which
-      argmax would hide); the segment fails those instances with "executor: non-finite output".
+      argmax would hide); the segment fails those instances with "executor: non-finite output";
+      ``fault_reason``: a host-side reason that replaces that text (executors.chunked);
+    - ``vision`` (a ``Vision``): the render cameras it wants; the segment then passes their lit RGB
+      in ``Frames.images`` each tick (and navigation's body velocities in ``Frames.proprio``).
     """
 
     name: str

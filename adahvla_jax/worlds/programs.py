@@ -33,6 +33,16 @@ def frame_and_init_programs(env):
     return jax.jit(frame), jax.jit(init)
 
 
+class Programs(tuple):
+    """A cache entry: the compiled programs (jitted functions, in the builder's order) and the
+    renderers they close over ({observation key: Renderer}; empty for an executor without vision)."""
+
+    def __new__(cls, programs, renderers=None):
+        out = super().__new__(cls, programs)
+        out.renderers = renderers or {}
+        return out
+
+
 def cached(build, keyfn, env, executor, loco):
     key = keyfn(env, executor, loco)
     if key not in _PROGRAMS:
@@ -45,11 +55,13 @@ class MjxPlacement:
     them (adahvla_jax.sharding), else everything is committed to the one device. A world's MJX
     segment builds (or reuses) its program for (env, executor, driver) here and places the model,
     the segmentation table, the executor's weights and its cameras' looks (adahvla_jax.worlds.vision).
-    ``build`` returns (segment, frame, init, renderers)."""
+    ``build`` returns Programs((segment, frame, init), renderers)."""
 
     def __init__(self, env, executor, driver, build, keyfn):
         self.env, self.executor = env, executor
-        self._run, self._frame, self._init, self._rends = cached(build, keyfn, env, executor, driver)
+        progs = cached(build, keyfn, env, executor, driver)
+        self._run, self._frame, self._init = progs
+        self._rends = progs.renderers
         self.place_model()
         self.params = place_params(executor, self.mesh)
 

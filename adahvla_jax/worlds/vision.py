@@ -65,7 +65,8 @@ def render_jax(rends: dict, lks: dict, data) -> dict | None:
 
 
 def host_programs(rends: dict, traces: dict) -> dict:
-    """The C engine's jitted tracers, one per camera (built once per compiled program)."""
+    """The C engine's jitted tracers, {key: program} in the renderers' order (built once per
+    compiled program; each counts its traces in ``traces``)."""
     import jax
 
     def program(r):

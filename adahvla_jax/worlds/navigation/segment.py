@@ -27,7 +27,7 @@ import numpy as np
 
 from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
-from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
+from adahvla_jax.worlds.programs import TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
 from executors.base import ACTIONS, COMMANDS, DURATION_TICKS, STOP, Frames, PolicyIO, command
@@ -104,7 +104,7 @@ def _mjx_program(env, executor, loco):
             tick, (data, es, seg0, depth0), jnp.arange(C.TICKS_PER_DECISION))
         return data, es, (seg, depth, gids[-1]), actions, poses, (sane(data.qpos, data.qvel, jnp), faults.any(0))
 
-    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env), rends)
+    return Programs((jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env)), rends)
 
 
 def _c_program(env, executor, loco):
@@ -118,7 +118,7 @@ def _c_program(env, executor, loco):
     def ctrl(cmd, qpos, qvel):
         TRACES["count"] += 1
         return loco.ctrl(cmd, qpos, qvel)
-    return jax.jit(act), jax.jit(ctrl), rends, V.host_programs(rends, TRACES)
+    return Programs((jax.jit(act), jax.jit(ctrl), *V.host_programs(rends, TRACES).values()), rends)
 
 
 class MjxSegment(MjxPlacement):
@@ -139,7 +139,9 @@ class MjxSegment(MjxPlacement):
 class CSegment:
     def __init__(self, env, executor, loco):
         self.env, self.executor, self.loco = env, executor, loco
-        self._act, self._ctrl, self._rends, self._render = cached(_c_program, _program_key, env, executor, loco)
+        progs = cached(_c_program, _program_key, env, executor, loco)
+        (self._act, self._ctrl), self._rends = progs[:2], progs.renderers
+        self._render = dict(zip(self._rends, progs[2:]))  # the C engine's tracers, per camera
         self.params = place_params(executor)
         self.looks = V.looks(env, self._rends)
 

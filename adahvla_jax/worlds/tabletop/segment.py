@@ -27,7 +27,7 @@ import numpy as np
 
 from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
-from adahvla_jax.worlds.programs import TRACES, MjxPlacement, c_init, cached, first_tick_only, frame_and_init_programs
+from adahvla_jax.worlds.programs import TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only, frame_and_init_programs
 from envs_mjx.panda import constants as C
 from envs_mjx.physics import sane
 from executors.base import Frames, PolicyIO
@@ -112,7 +112,7 @@ def _mjx_program(env, executor, ik):
                                                                          jnp.arange(TICKS))
         return data, es, (seg, depth, gids[-1]), sk, poses, (sane(data.qpos, data.qvel, jnp), faults.any(0))
 
-    return (jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env), rends)
+    return Programs((jax.jit(segment, donate_argnums=(2, 3)), *frame_and_init_programs(env)), rends)
 
 
 def _c_program(env, executor, ik):
@@ -127,7 +127,7 @@ def _c_program(env, executor, ik):
     def ee(qpos):
         TRACES["count"] += 1
         return ee_pose(qpos)
-    return jax.jit(control), jax.jit(ee), rends, V.host_programs(rends, TRACES)
+    return Programs((jax.jit(control), jax.jit(ee), *V.host_programs(rends, TRACES).values()), rends)
 
 
 class MjxArmSegment(MjxPlacement):
@@ -146,7 +146,9 @@ class MjxArmSegment(MjxPlacement):
 class CArmSegment:
     def __init__(self, env, executor, ik):
         self.env, self.executor = env, executor
-        self._control, self._ee, self._rends, self._render = cached(_c_program, _key, env, executor, ik)
+        progs = cached(_c_program, _key, env, executor, ik)
+        (self._control, self._ee), self._rends = progs[:2], progs.renderers
+        self._render = dict(zip(self._rends, progs[2:]))  # the C engine's tracers, per camera
         self.params = place_params(executor)
         self.looks = V.looks(env, self._rends)
 
