@@ -139,6 +139,18 @@ def _check_pixels(seen, cameras, state_dim, live=2):
     assert np.abs(first[0].astype(int) - first[1]).mean() > 2, "two scenes look the same"
 
 
+FIRST: dict = {}  # (world, backend) -> the first frames the policy got (the instances' initial states)
+
+
+def _same_first_frames(world, backend, frames):
+    """Both backends give the policy the same first frames (when both ran in this session)."""
+    FIRST[world, backend] = frames
+    other = FIRST.get((world, "mujoco" if backend == "mjx" else "mjx"))
+    if other is not None:
+        mse = np.mean((frames.astype(float) - other) ** 2)
+        assert mse == 0 or 10 * np.log10(255.0 ** 2 / mse) >= 30.0, f"{world}: the backends' frames differ"
+
+
 def _no_recompile(suite, backend, tmp_path, world):
     """Another harness revision on other instances (new instructions): no new trace, no new program."""
     before = set(programs._PROGRAMS)
@@ -169,6 +181,7 @@ def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     assert all(o["status"] == "timeout" and o["decisions"] == 2 for o in out), [o["reason"] for o in out]
     assert any(o["metrics"]["path_length"] > 0.05 for o in out)  # its actions moved the robot
     _check_pixels(SEEN, ("image",), 3)
+    _same_first_frames("navigation", backend, SEEN[0]["observation/image"][:2])
     # 6 ticks; an entry lasts 1-3 ticks and 2 entries run between infers: a call every 2-6 ticks
     assert 1 <= len(SEEN) <= 6
     _no_recompile("navila-lh", backend, tmp_path, "navigation")
@@ -182,6 +195,7 @@ def test_table_top_policy_sees_both_cameras_and_never_recompiles(backend, tmp_pa
     assert all(o["status"] == "timeout" for o in out), [o["reason"] for o in out]
     assert all(o["metrics"]["path_length"] > 0.01 for o in out)  # the end effector moved
     _check_pixels(SEEN, ("image", "wrist_image"), 9)
+    _same_first_frames("tabletop", backend, np.stack([SEEN[0][f"observation/{c}"][:2] for c in ("image", "wrist_image")]))
     assert len(SEEN) == 2 * 20 // 2  # 40 control steps, replanning every 2
     _no_recompile("arena-lh-l1", backend, tmp_path, "tabletop")
 
@@ -251,3 +265,16 @@ def test_chunks_run_entry_by_entry_and_replan_every_n():
     nav = ChunkedExecutor(_Counting(nav=True), NAV_IO, {k: k for k in ("image", "state", "prompt")})
     # each mid-level action lasts its ticks: 75 cm three, 15 degrees one; after 3 entries a new chunk
     assert _calls(nav, 9)[:, 0].tolist() == [FWD75] * 3 + [LEFT15] + [FWD75] * 3 + [FWD75] * 2
+
+
+def test_an_executor_without_vision_renders_nothing():
+    from adahvla_jax.worlds import load_suite
+    from adahvla_jax.worlds.navigation.segment import make_segment
+    from envs_mjx.go2.nav_env import BatchConfig, NavBatch
+    from executors.locomotion import for_body
+    from executors.navila_procedural import NavilaConfig, NavilaProcedural
+    su = load_suite("navila-lh")
+    env = NavBatch(BatchConfig(width=16, height=12), su["instances"][:1], {la["name"]: la for la in su["layouts"]})
+    seg = make_segment(env, NavilaProcedural(NavilaConfig(width=16, height=12)), for_body("base", env.model, ""))
+    assert seg._rends == {} and seg._render == {} and seg.looks == {}
+    env.close()
