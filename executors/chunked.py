@@ -38,6 +38,7 @@ class ChunkConfig:
     replan_every: int  # 0: the whole chunk
     keys: tuple  # (v2 key, the policy's key) pairs
     policy: str  # the policy's class, "module:qualname"
+    object_id: int = 0  # a policy without ``params`` closes over its weights: a program of its own
 
 
 @struct.dataclass
@@ -68,7 +69,8 @@ class ChunkedExecutor:
         if n < 0:
             raise ValueError(f"policy {self.name!r}: replan_every={n}; give a positive count of chunk entries")
         cls = type(policy)
-        self.config = ChunkConfig(io, self.vision, n, tuple(keys.items()), f"{cls.__module__}:{cls.__qualname__}")
+        self.config = ChunkConfig(io, self.vision, n, tuple(keys.items()), f"{cls.__module__}:{cls.__qualname__}",
+                                  0 if hasattr(policy, "params") else id(policy))
         self.module = getattr(policy, "module", None)
         self.fault_reason: str | None = None
         self._horizon = None

@@ -195,7 +195,8 @@ def test_table_top_policy_sees_both_cameras_and_never_recompiles(backend, tmp_pa
     assert all(o["status"] == "timeout" for o in out), [o["reason"] for o in out]
     assert all(o["metrics"]["path_length"] > 0.01 for o in out)  # the end effector moved
     _check_pixels(SEEN, ("image", "wrist_image"), 9)
-    _same_first_frames("tabletop", backend, np.stack([SEEN[0][f"observation/{c}"][:2] for c in ("image", "wrist_image")]))
+    first = np.stack([SEEN[0][f"observation/{c}"][:2] for c in ("image", "wrist_image")])
+    _same_first_frames("tabletop", backend, first)
     assert len(SEEN) == 2 * 20 // 2  # 40 control steps, replanning every 2
     _no_recompile("arena-lh-l1", backend, tmp_path, "tabletop")
 

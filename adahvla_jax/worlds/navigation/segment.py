@@ -27,7 +27,8 @@ import numpy as np
 
 from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
-from adahvla_jax.worlds.programs import TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only, frame_and_init_programs
+from adahvla_jax.worlds.programs import (TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only,
+                                        frame_and_init_programs)
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
 from executors.base import ACTIONS, COMMANDS, DURATION_TICKS, STOP, Frames, PolicyIO, command
