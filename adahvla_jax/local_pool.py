@@ -142,9 +142,12 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
         for k, f in enumerate(futures, start=1):
             try:
                 rest.append(f.result())
-            except BrokenProcessPool as e:  # a worker died (killed, out of memory): its share runs here
-                print(f"warning: local process of share {k} died ({e}); rolling its share out here", file=sys.stderr)
-                shutdown()
+            except Exception as e:  # noqa: BLE001 - a worker died (killed, out of memory) or could not
+                # import what its share needs (a policy class of a script): the share runs here instead
+                what = "died" if isinstance(e, BrokenProcessPool) else f"failed: {type(e).__name__}: {e}"
+                print(f"warning: the local process of share {k} {what}; rolling its share out here", file=sys.stderr)
+                if isinstance(e, BrokenProcessPool):
+                    shutdown()
                 idx = parts[k]
                 share_t: dict = {}
                 rest.append((run_batch([items[i] for i in idx], suite, env_config, executor, revisions, reasoner,

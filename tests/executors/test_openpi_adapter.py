@@ -172,7 +172,7 @@ def test_docs_show_this_policy():
         "docs/executors.md no longer shows the policy of this test"
 
 
-@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+@pytest.mark.parametrize("backend", ["mujoco", pytest.param("mjx", marks=pytest.mark.slow)])
 def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     SEEN.clear()
     run, out = _run("navila-lh", backend)
@@ -187,7 +187,8 @@ def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     _no_recompile("navila-lh", backend, tmp_path, "navigation")
 
 
-@pytest.mark.parametrize("backend", ["mujoco", pytest.param("mjx", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_table_top_policy_sees_both_cameras_and_never_recompiles(backend, tmp_path):
     SEEN.clear()
     run, out = _run("arena-lh-l1", backend)
