@@ -77,13 +77,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "world's: navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
     ap.add_argument("--checkpoint", default="", help="weights for the executor: passed to its factory as "
                     "`checkpoint` (a learned head's orbax folder; README, \"Plug a head\")")
-    ap.add_argument("--reasoner", default="grounded",
-                    help="grounded (offline, privileged: reads true poses), perceiving (offline, judges only "
-                         "the frames the harness sends) or openai (a real VLM)")
-    ap.add_argument("--reasoner-error", type=float, default=0.2,
-                    help="error rate of the offline grounded reasoner")
-    ap.add_argument("--reasoner-skill", type=float, default=0.8,
-                    help="perceptual skill (0..1) of the offline perceiving reasoner (1: no misjudged views)")
+    add_reasoner_options(ap)
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
     ap.add_argument("--api-key-env", default="OPENAI_API_KEY", help="environment variable holding the key")
@@ -105,6 +99,19 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_option(ap)
     ap.add_argument("--no-progress", action="store_true")
     return ap
+
+
+def add_reasoner_options(ap) -> None:
+    ap.add_argument("--reasoner", default="",
+                    help="perceiving (the default: the offline stand-in for a VLM; judges only the frames the "
+                         "harness sends and what the harness itself receives), oracle (offline, PRIVILEGED: "
+                         "reads true poses and the instance record; for ceilings only; 'grounded' is its "
+                         "deprecated old name) or openai (a real VLM)")
+    ap.add_argument("--reasoner-error", type=float, default=0.2,
+                    help="oracle only: the oracle's error rate near a goal (0: the error-free ceiling); "
+                         "ignored by the other reasoners")
+    ap.add_argument("--reasoner-skill", type=float, default=0.8,
+                    help="perceiving only: its perceptual skill (0..1; 1: no misjudged views)")
 
 
 def add_cache_option(ap) -> None:

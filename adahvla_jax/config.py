@@ -34,9 +34,9 @@ class ExecutorConfig:
 class HarnessConfig:
     harness: str = "initial"
     ablate: tuple = ()  # runtime ablations: task_plan, buffer_reset, recover, completion; compact_context
-    reasoner: str = "grounded"
-    reasoner_error: float = 0.2  # grounded (privileged) reasoner: error rate near a goal
-    reasoner_skill: float = 0.8  # perceiving reasoner: 1 = perceives perfectly what its frames show
+    reasoner: str = ""  # "" = the world's default (perceiving in both built-in worlds); oracle = ceilings
+    reasoner_error: float = 0.2  # oracle (privileged) reasoner only: error rate near a goal
+    reasoner_skill: float = 0.8  # perceiving reasoner only: 1 = perceives perfectly what its frames show
     base_url: str = ""  # openai reasoner: the endpoint, the model, seconds per attempt, further attempts
     model: str = ""
     reasoner_timeout: float = 60.0

@@ -18,7 +18,7 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from adahvla_jax.cli import add_cache_option, positive_int
+from adahvla_jax.cli import add_cache_option, add_reasoner_options, positive_int
 from adapt.graph import atomic_write
 
 
@@ -60,7 +60,7 @@ def build_parser():
                     "suite's: navila-procedural, arena-procedural-high)")
     ap.add_argument("--body", choices=("base", "go2"), default="base")
     ap.add_argument("--backend", choices=("mjx", "mujoco"), default=None)
-    ap.add_argument("--reasoner-error", type=float, default=0.2)
+    add_reasoner_options(ap)
     ap.add_argument("--no-graph", action="store_true", help="ablation: flat history")
     ap.add_argument("--select", choices=("priority", "sr"), default="priority",
                     help="ablation sr: choose by adaptation SR alone")
@@ -80,7 +80,9 @@ def _configs(args):
                        graph=not args.no_graph, select=args.select, shared_context=args.shared_context,
                        single_agent=args.single_agent, merge_evidence_hypotheses=args.merge_evidence_hypotheses)
     ecfg = EvalConfig(env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend()),
-                      executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(reasoner_error=args.reasoner_error),
+                      executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(
+                          reasoner=args.reasoner, reasoner_error=args.reasoner_error, reasoner_skill=args.reasoner_skill,
+                          base_url=args.base_url, model=args.model),
                       rollout=RolloutConfig(seed=args.seed))
     return acfg, ecfg
 
@@ -243,6 +245,7 @@ def main(argv=None) -> int:
             return 2
         saved = json.loads(cfg_file.read_text())["args"]
         saved.update(out=str(args.resume), resume=None)
+        saved.setdefault("reasoner", "oracle")  # a run from before --reasoner had the oracle (then: grounded)
         args = ap.parse_args([])
         for k, v in saved.items():
             setattr(args, k, Path(v) if k in ("out", "memory") and v not in (None, "None") else

@@ -29,8 +29,9 @@ def static_review(source: str, path: Path) -> str | None:
 
 def review_all(candidates: dict, eval_cfg, seeds: dict | None = None) -> dict:
     """{name: path} -> {name: (eligible, reason)}; one smoke batch for all that pass the static
-    review (each on the first adaptation instance, three decisions, an error-free reasoner, its
-    restart's seed from ``seeds``)."""
+    review (each on the first adaptation instance, three decisions, its restart's seed from ``seeds``).
+    The smoke rollout judges nothing but that the revision runs, so whatever the run's reasoner it
+    asks the error-free oracle: cheap, deterministic, no endpoint called."""
     from adahvla_jax.config import HarnessConfig
     from adahvla_jax.evaluate import build_run, make_reasoner
     out, smoke = {}, {}
@@ -41,7 +42,7 @@ def review_all(candidates: dict, eval_cfg, seeds: dict | None = None) -> dict:
         else:
             smoke[name] = path
     if smoke:
-        cfg = replace(eval_cfg, split="adapt", limit=1, harness=HarnessConfig(reasoner_error=0.0),
+        cfg = replace(eval_cfg, split="adapt", limit=1, harness=HarnessConfig(reasoner="oracle", reasoner_error=0.0),
                       rollout=replace(eval_cfg.rollout, repeats=1, max_decisions=3, decision_timeout_s=5.0))
         run = build_run(cfg, reasoner=make_reasoner(cfg, seed=0))
         res = run.score(smoke, show_progress=False, seeds={k: v for k, v in (seeds or {}).items() if k in smoke})

@@ -122,7 +122,7 @@ def measure(backend: str, body: str, batch: int, max_decisions: int = 4, harness
     failed = [o.reason for o in outcomes if o.status == "failed"][:3]
     per = lambda x: x / max(n, 1)  # noqa: E731
     return {
-        "harness": harness, "reasoner": "grounded", "max_decisions": max_decisions, "boundaries": n,
+        "harness": harness, "reasoner": run.config.harness.reasoner, "max_decisions": max_decisions, "boundaries": n,
         "wall_s": total, "setup_s_derived": (clock.t_loop0 or t) - t - clock.reset, "harness_reset_s": clock.reset,
         "loop_s": loop, "steps_per_s": clock.active_steps / loop if loop > 0 else None,
         "steps_per_s_segments_only": clock.active_steps / seg if seg > 0 else None,

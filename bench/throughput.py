@@ -13,7 +13,7 @@ For each (backend, body, batch) it writes ``<device>_<backend>_<body>_B<batch>.j
   executor and the body's locomotion, queries encoded from real navila-lh instructions, counted in
   physics env-steps/s; ratio = rollout / ceiling.
 - breakdown_per_segment: the segment's wall time split into its pieces (see bench/cpu.py and
-  bench/mjx.py for how each is timed); engine: run_batch with the harness and the grounded
+  bench/mjx.py for how each is timed); engine: run_batch with the harness and the default
   reasoner in the loop, split per boundary (bench/engine_timing.py).
 - breakdown_per_boundary: the unified split; keys ending in ``_derived`` are differences or
   estimates, all others are direct clock readings.

@@ -166,15 +166,44 @@ class FakeReasoner:
         return {"complete": bool(payload["remaining"]) and at(payload["remaining"][-1]), "evidence": "fake"}
 
 
+class FakePerceiving(FakeReasoner):
+    """Judges from the frames alone, like the perceiving reasoners: a marker is reached when the
+    latest frame shows it within the radius; a marker seen between one and two radii away is taken
+    for reached on one view in five (a hash of the view, so the same view, the same answer)."""
+
+    name, privileged = "fake-perceiving", False
+
+    def answer(self, kind, payload, frames, key, truth=None):
+        if kind == "plan":
+            return super().answer(kind, payload, frames, key, truth)
+        f = frames[-1]
+
+        def at(goal):
+            m = goal.get("target", "").split()[0]
+            if m not in MARKERS or f.segmentation[0, MARKERS.index(m)] < 0:
+                return False
+            d = float(f.depth[0, MARKERS.index(m)])
+            return d < RADIUS or (d < 2 * RADIUS and zlib.crc32(f"{m}/{d:.2f}".encode()) % 5 == 0)
+        if kind == "goal_status":
+            return {"reached": at(payload["goal"]), "visible": True, "direction": "ahead", "evidence": "fake"}
+        return {"complete": bool(payload["remaining"]) and at(payload["remaining"][-1]), "evidence": "fake"}
+
+
 def reasoner(cfg, seed, api_key):
     return FakeReasoner(cfg.reasoner_error, seed)
+
+
+def perceiving(cfg, seed, api_key):
+    return FakePerceiving(seed=seed)
 
 
 WORLD = World(
     name="fake", suites={"fake-lh": "tests.fake_world:load"}, program="tests.fake_world:FakeProgram",
     default_executor="fake-vla", executors={"fake-vla": "tests.fake_world:FakeVLA"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": "tests.fake_world:reasoner", "openai": "adahvla_jax.worlds.navigation.spec:openai"},
+    reasoners={"oracle": "tests.fake_world:reasoner", "perceiving": "tests.fake_world:perceiving",
+               "openai": "adahvla_jax.worlds.navigation.spec:openai"},
+    default_reasoner="oracle",  # the engine, evaluate and adapt tests count on its seed-dependent errors
     camera=(4, 1),
     metrics=(("SR (%)", "success_rate", True), ("goals (%)", "goal_fraction", True)),
     max_decisions=lambda suite: suite["max_decisions"])

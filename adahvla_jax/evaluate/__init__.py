@@ -110,7 +110,8 @@ class Run:
 def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run:
     """Resolve a config: its world, suite and split, executor and reasoner (errors name the input)."""
     world = world_of(cfg.env.suite)
-    cfg = replace(cfg, env=with_camera(cfg.env, world))
+    cfg = replace(cfg, env=with_camera(cfg.env, world),
+                  harness=replace(cfg.harness, reasoner=reasoner_name(cfg.harness.reasoner, world)))
     suite = load_suite(cfg.env.suite)
     if cfg.split not in suite["splits"]:
         raise ValueError(f"unknown split {cfg.split!r} of {cfg.env.suite}; known: {', '.join(suite['splits'])}")
@@ -126,10 +127,27 @@ def executor_name(cfg: EvalConfig, world: World | None = None) -> str:
     return cfg.executor.name or (world or world_of(cfg.env.suite)).default_executor
 
 
+DEPRECATED_REASONERS = {"grounded": "oracle"}  # old name -> new name: old command lines and run folders
+_warned: set = set()
+
+
+def reasoner_name(name: str, world: World) -> str:
+    """The reasoner a config names, resolved: "" is the world's default; a deprecated name is its
+    new one (one warning line per process)."""
+    name = name or world.default_reasoner
+    if name in DEPRECATED_REASONERS and name not in world.reasoners:
+        new = DEPRECATED_REASONERS[name]
+        if name not in _warned:
+            _warned.add(name)
+            print(f"warning: --reasoner {name} is deprecated; it is now called {new}", file=sys.stderr)
+        name = new
+    return name
+
+
 def make_reasoner(cfg: EvalConfig, world: World | None = None, api_key: str | None = None, seed: int | None = None):
-    """The reasoner backend named by cfg.harness.reasoner, as the world builds it."""
+    """The reasoner backend named by cfg.harness.reasoner ("" = the world's default), as the world builds it."""
     world = world or world_of(cfg.env.suite)
-    name = cfg.harness.reasoner
+    name = reasoner_name(cfg.harness.reasoner, world)
     if name not in world.reasoners:
         raise unknown(f"reasoner for the {world.name} world", name, world.reasoners)
     return load(world.reasoners[name])(cfg.harness, cfg.rollout.seed if seed is None else seed, api_key)

@@ -38,6 +38,7 @@ class World:
     plot: str = ""  # "module:attr" (out folder, suite, results) -> None: the world's figure of a run
     compare_plot: str = ""  # "module:attr" (out folder, suite, instance ids, {label: run folder}) -> None
     prompts: str = ""  # folder of the reasoner prompts for this world (real VLM backends)
+    default_reasoner: str = "perceiving"  # the reasoner a run gets when it names none (a key of reasoners)
 
     def metric_keys(self) -> tuple:
         """Outcome metric names summarised after success (results keys minus the success rate)."""

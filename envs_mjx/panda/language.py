@@ -8,7 +8,7 @@ Instructions chain clauses with ", " and ", then " (``suite._instruction``). A c
 
 with X a catalogue object ("apple", "blue block") and P a place: a container, the drawer, another
 object (stacking) or, for "take the X off P", anywhere on the table. Used by the procedural
-executor (what it understands) and the grounded reasoner (how it plans); not by harnesses.
+executor (what it understands) and the oracle reasoner (how it plans); not by harnesses.
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ import numpy as np
 
 from envs_mjx.go2 import constants as C
 from harness.reasoners.base import FrameView
-from harness.reasoners.grounded import GroundedReasoner, _target_of
+from harness.reasoners.oracle import OracleReasoner, _target_of
 from harness.reasoners.perception import Blob, Perceiver, colour_similarity, difficulty, normal
 
 FULL_PIXELS = 24  # a blob this large is not hard to see for its size
@@ -54,7 +54,7 @@ DOOR_PAST_M = 0.3  # carried this far beyond the doorway's plane: through it
 DOOR_LATERAL_M = 1.0  # ... and no further than this to its side
 CENTRED_DEG = 35.0
 CAMERA_FORWARD_M = C.CAMERA_FORWARD  # the camera sits ahead of the odometry's origin
-_PLANNER = GroundedReasoner(error_rate=0.0)  # its plan parses the instruction text only
+_PLANNER = OracleReasoner(error_rate=0.0)  # its plan parses the instruction text only
 
 
 def _bearing(blob: Blob) -> float:

@@ -36,7 +36,7 @@ import numpy as np
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from harness.reasoners.base import FrameView
-from harness.reasoners.grounded_arm import GroundedArmReasoner
+from harness.reasoners.oracle_arm import OracleArmReasoner
 from harness.reasoners.perception import Blob, Perceiver, colour_similarity, difficulty, normal
 
 FULL_PIXELS = 10  # an object blob this large is not hard to see for its size
@@ -52,7 +52,7 @@ CLOSED_LOOKS_M = C.CLOSED_THRESHOLD
 HOLD_WIDTH_M = (0.01, 0.075)  # finger gap of a hand closed on an object
 HOLD_REACH_M = 0.08  # ... an object this near the end effector is in it
 DRAWER_FRONT_OFFSET = C.DRAWER_INNER[0] + 0.01  # the drawer's front face from the cabinet's centre, shut
-_PLANNER = GroundedArmReasoner(error_rate=0.0)  # its plan parses the instruction text only
+_PLANNER = OracleArmReasoner(error_rate=0.0)  # its plan parses the instruction text only
 _OFF = re.compile(r"\boff (?:of )?the (" + "|".join(map(re.escape, C.OBJECT_VOCAB + language.PLACE_WORDS)) + r")\b")
 
 

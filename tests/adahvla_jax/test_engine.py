@@ -12,7 +12,7 @@ from adahvla_jax.worlds import programs as segment
 from adahvla_jax.config import EnvConfig, RolloutConfig
 from adahvla_jax.engine import Item, run_batch
 from executors.navila_procedural import NavilaConfig, NavilaProcedural
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 from harness.sandbox import revision_digest
 
 GOOD = get_world("navigation").harnesses["initial"]
@@ -58,7 +58,7 @@ def test_failing_harnesses_fail_only_their_own_instances(tmp_path):
     suite, ex, env = _setup()
     revs = _revisions(tmp_path, ["initial", "raises", "garbage", "hangs"])
     items = _items(suite, list(revs))
-    out = run_batch(items, suite, env, ex, revs, GroundedReasoner(0.0),
+    out = run_batch(items, suite, env, ex, revs, OracleReasoner(0.0),
                     RolloutConfig(max_decisions=4, decision_timeout_s=2.0))
     by_rev = {}
     for it, o in zip(items, out):
@@ -78,7 +78,7 @@ def test_non_finite_physics_fails_that_instance_only(tmp_path):
     revs = _revisions(tmp_path, ["initial"])
     items = _items(suite, list(revs))
     items[1].instance = dict(items[1].instance, start=[math.nan, 1.0, 0.0])
-    out = run_batch(items, suite, env, ex, revs, GroundedReasoner(0.0), RolloutConfig(max_decisions=3))
+    out = run_batch(items, suite, env, ex, revs, OracleReasoner(0.0), RolloutConfig(max_decisions=3))
     assert out[0].status == "timeout" and out[0].metrics
     assert out[1].status == "failed" and out[1].reason.startswith("physics")
 
@@ -88,10 +88,10 @@ def test_mixed_revisions_in_one_batch_equal_separate_batches(tmp_path):
     single = get_world("navigation").harnesses["single-vla"]
     revs = {revision_digest(GOOD.read_text()): str(GOOD), revision_digest(single.read_text()): str(single)}
     cfg = RolloutConfig(max_decisions=12)
-    mixed = run_batch(_items(suite, list(revs)), suite, env, ex, revs, GroundedReasoner(0.2), cfg)
+    mixed = run_batch(_items(suite, list(revs)), suite, env, ex, revs, OracleReasoner(0.2), cfg)
     alone = []
     for d in revs:
-        alone += run_batch(_items(suite, [d]), suite, env, ex, {d: revs[d]}, GroundedReasoner(0.2), cfg)
+        alone += run_batch(_items(suite, [d]), suite, env, ex, {d: revs[d]}, OracleReasoner(0.2), cfg)
     strip = lambda o: (o.key, o.status, o.decisions, o.metrics)  # noqa: E731
     assert [strip(o) for o in mixed] == [strip(o) for o in alone]
 
@@ -107,11 +107,11 @@ def test_another_harness_revision_does_not_recompile(tmp_path, backend):
     second = {revision_digest(changed.read_text()): str(changed)}
     cfg = RolloutConfig(max_decisions=2)
     before = set(segment._PROGRAMS)
-    run_batch(_items(suite, list(first)), suite, env, ex, first, GroundedReasoner(), cfg)
+    run_batch(_items(suite, list(first)), suite, env, ex, first, OracleReasoner(), cfg)
     traces = segment.TRACES["count"]
     other = [i for i in suite["instances"] if i["id"] in suite["splits"]["adapt"]][:2]
     items = [Item(f"c/{i['id']}", list(second)[0], i, 1) for i in other]  # other instances too
-    out = run_batch(items, suite, env, ex, second, GroundedReasoner(), cfg)
+    out = run_batch(items, suite, env, ex, second, OracleReasoner(), cfg)
     assert all(o.decisions == 2 for o in out)
     assert segment.TRACES["count"] == traces, "a new harness revision recompiled the segment"
     for key in set(segment._PROGRAMS) - before:  # and no silent recompile for a new placement
@@ -126,7 +126,7 @@ def test_mjx_and_c_backends_agree_on_a_rollout(tmp_path):
     res = {}
     for backend in ("mujoco", "mjx"):
         env = EnvConfig(width=16, height=12, backend=backend)
-        out = run_batch(_items(suite, list(revs), n=2), suite, env, ex, revs, GroundedReasoner(0.0),
+        out = run_batch(_items(suite, list(revs), n=2), suite, env, ex, revs, OracleReasoner(0.0),
                         RolloutConfig(max_decisions=6))
         res[backend] = out
     for c, x in zip(res["mujoco"], res["mjx"]):

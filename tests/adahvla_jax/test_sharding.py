@@ -17,7 +17,7 @@ from adahvla_jax import registry
 from adahvla_jax.config import EnvConfig, RolloutConfig
 from adahvla_jax.engine import Item, run_batch
 from executors.navila_procedural import NavilaConfig, NavilaProcedural
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 from harness.sandbox import revision_digest
 suite = load_suite("navila-lh")
 path = get_world("navigation").harnesses["initial"]
@@ -25,7 +25,7 @@ d = revision_digest(path.read_text())
 insts = [i for i in suite["instances"] if i["id"] in suite["splits"]["test"]][:4]
 items = [Item(f"{i['id']}", d, i, 0) for i in insts]
 out = run_batch(items, suite, EnvConfig(width=16, height=12, backend="mjx"), NavilaProcedural(NavilaConfig(width=16, height=12)),
-                {d: str(path)}, GroundedReasoner(), RolloutConfig(max_decisions=4))
+                {d: str(path)}, OracleReasoner(), RolloutConfig(max_decisions=4))
 from adahvla_jax.worlds import programs as segment
 prog = next(iter(segment._PROGRAMS.values()))[0]
 print(json.dumps({"devices": len(jax.local_devices()), "compiled_for": prog._cache_size(), "out": [[o.key, o.status, o.decisions, o.metrics] for o in out]}))

@@ -10,7 +10,7 @@ from adahvla_jax.engine import Item, run_batch
 from examples.tiny_head import TinyHead, init_params
 from executors import base as B
 from executors.flax_head import head_inputs, save_params
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 from harness.sandbox import revision_digest
 
 
@@ -43,6 +43,6 @@ def test_head_runs_in_the_engine(tmp_path):
     path = get_world("navigation").harnesses["initial"]
     d = revision_digest(path.read_text())
     inst = suite["instances"][0]
-    out = run_batch([Item("k", d, inst, 0)], suite, EnvConfig(), ex, {d: str(path)}, GroundedReasoner(),
+    out = run_batch([Item("k", d, inst, 0)], suite, EnvConfig(), ex, {d: str(path)}, OracleReasoner(),
                     RolloutConfig(max_decisions=3))
     assert out[0].decisions == 3 and out[0].metrics

@@ -24,7 +24,7 @@ from executors.flax_arm_head import FlaxArmHead
 from executors.flax_head import FlaxHead, save_params
 from executors.navila_procedural import NavilaConfig
 from executors.skills import N_FEATURES
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 from harness.sandbox import revision_digest
 from tests.executors.faulty_heads import Head, params
 
@@ -38,7 +38,7 @@ def rollout(executor, instances, max_decisions=2):
     path = get_world("navigation").harnesses["single-vla"]
     d = revision_digest(path.read_text())
     items = [Item(f"k{i}", d, inst, 0) for i, inst in enumerate(instances)]
-    return run_batch(items, suite, ENV, executor, {d: str(path)}, GroundedReasoner(),
+    return run_batch(items, suite, ENV, executor, {d: str(path)}, OracleReasoner(),
                      RolloutConfig(max_decisions=max_decisions))
 
 

@@ -1,7 +1,7 @@
 """The navigation world's program, as the rollout engine drives it: NavBatch, its segment, metrics.
 
 A world owns what differs between robots: building the batch, the segment between boundaries,
-what a harness observes (frame, executor feedback, proprioception), what the grounded reasoner
+what a harness observes (frame, executor feedback, proprioception), what the oracle reasoner
 may know (``truth``), and the episode's metrics. The engine's loop (adahvla_jax.engine) is the same
 for every world.
 """

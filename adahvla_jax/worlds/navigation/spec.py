@@ -5,9 +5,9 @@ from __future__ import annotations
 from adahvla_jax.worlds import REVISIONS, World
 
 
-def grounded(cfg, seed: int, api_key):
-    from harness.reasoners.grounded import GroundedReasoner
-    return GroundedReasoner(error_rate=cfg.reasoner_error, seed=seed)
+def oracle(cfg, seed: int, api_key):
+    from harness.reasoners.oracle import OracleReasoner
+    return OracleReasoner(error_rate=cfg.reasoner_error, seed=seed)
 
 
 def perceiving(cfg, seed: int, api_key):
@@ -44,8 +44,9 @@ WORLD = World(
     default_executor="navila-procedural",
     executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": f"{__name__}:grounded", "perceiving": f"{__name__}:perceiving",
+    reasoners={"perceiving": f"{__name__}:perceiving", "oracle": f"{__name__}:oracle",
                "openai": f"{__name__}:openai"},
+    default_reasoner="perceiving",
     camera=(40, 30),
     metrics=(("SR (%)", "success_rate", True), ("SPL (%)", "spl", True), ("NE (m)", "navigation_error", False),
              ("OSR (%)", "oracle_success", True), ("PL (m)", "path_length", False)),

@@ -6,9 +6,9 @@ from adahvla_jax.worlds import REVISIONS, World
 from adahvla_jax.worlds.navigation import spec as _navigation
 
 
-def grounded(cfg, seed: int, api_key):
-    from harness.reasoners.grounded_arm import GroundedArmReasoner
-    return GroundedArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
+def oracle(cfg, seed: int, api_key):
+    from harness.reasoners.oracle_arm import OracleArmReasoner
+    return OracleArmReasoner(error_rate=cfg.reasoner_error, seed=seed)
 
 
 def openai(cfg, seed: int, api_key):
@@ -45,8 +45,9 @@ WORLD = World(
                "arena-procedural-low": "executors.arena_procedural:low",
                "arena-tiny-vla": "executors.vla.head:load"},
     harnesses={"initial": REVISIONS / "initial_arm.py", "single-vla": REVISIONS / "single_vla.py"},
-    reasoners={"grounded": f"{__name__}:grounded", "perceiving": f"{__name__}:perceiving",
+    reasoners={"perceiving": f"{__name__}:perceiving", "oracle": f"{__name__}:oracle",
                "openai": f"{__name__}:openai"},
+    default_reasoner="perceiving",
     camera=(64, 48),
     metrics=(("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
              ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),

@@ -5,7 +5,7 @@ import numpy as np
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import suite, world
 from harness.reasoners.base import FrameView
-from harness.reasoners.grounded_arm import GroundedArmReasoner, goal_terms, holds
+from harness.reasoners.oracle_arm import OracleArmReasoner, goal_terms, holds
 
 
 def _qpos(inst):
@@ -19,7 +19,7 @@ def _frame(qpos, seg=None):
 
 
 def test_plan_is_the_stages_and_goal_terms_their_predicates():
-    r = GroundedArmReasoner(0.0)
+    r = OracleArmReasoner(0.0)
     for name in suite.SUITES:
         for inst in suite.load(name)["instances"]:
             goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth={"instance": inst})["goals"]
@@ -28,7 +28,7 @@ def test_plan_is_the_stages_and_goal_terms_their_predicates():
 
 def test_goal_and_task_status_follow_the_state():
     inst = suite.load("arena-lh-l1")["instances"][0]  # blue block into the box, then the cucumber
-    r = GroundedArmReasoner(0.0)
+    r = OracleArmReasoner(0.0)
     truth = {"instance": inst}
     goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth=truth)["goals"]
     q, slots = _qpos(inst)
@@ -50,7 +50,7 @@ def test_misjudges_only_where_it_is_ambiguous():
     inst = suite.load("arena-lh-l1")["instances"][0]
     truth = {"instance": inst}
     q, _ = _qpos(inst)  # nothing is near its place at the start: never misjudged
-    r = GroundedArmReasoner(1.0)
+    r = OracleArmReasoner(1.0)
     goals = r.answer("plan", {"instruction": inst["instruction"]}, [], "k", truth=truth)["goals"]
     assert not any(r.answer("goal_status", {"goal": g}, [_frame(q)], f"k{i}", truth=truth)["reached"]
                    for i, g in enumerate(goals))

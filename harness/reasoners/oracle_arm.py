@@ -1,7 +1,7 @@
-"""``grounded`` for the table top: the offline, deterministic, PRIVILEGED reasoner, a ceiling
-(oracle), not a stand-in for a VLM: the engine gives it the instance record and the true state.
+"""``oracle`` for the table top: the offline, deterministic, PRIVILEGED reasoner, a ceiling,
+not a stand-in for a VLM: the engine gives it the instance record and the true state.
 
-Like the navigation one (harness.reasoners.grounded) it answers from ground truth: a goal counts as
+Like the navigation one (harness.reasoners.oracle) it answers from ground truth: a goal counts as
 reached when the instance's stage predicates hold in the true state of the latest supplied frame, its target as visible when the frame's segmentation shows it. Where a VLM
 would plausibly misjudge (the object in view and close to where it should be, the drawer near its
 threshold) it answers wrongly with probability ``error_rate``, decided by a hash of the question.
@@ -15,7 +15,7 @@ from envs_mjx.panda import constants as C
 from envs_mjx.panda import language
 from envs_mjx.panda import predicates as P
 from harness.reasoners.base import FrameView
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 
 _COMPLETION = {"open": "the drawer is open", "close": "the drawer is closed",
                "in": "the {s} is in the {p}", "on": "the {s} is on the {p}", "off": "the {s} is off the {p}"}
@@ -51,8 +51,8 @@ def holds(terms: list, instance: dict, qpos: np.ndarray) -> bool:
     return bool(P.success(np.asarray(qpos)[None], P.GoalTables.stack([t]))[0])
 
 
-class GroundedArmReasoner(GroundedReasoner):
-    name = "grounded"
+class OracleArmReasoner(OracleReasoner):
+    name = "oracle"
 
     def _plan(self, instruction: str) -> dict:
         goals = []

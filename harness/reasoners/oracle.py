@@ -1,4 +1,4 @@
-"""``grounded``: the offline, deterministic, PRIVILEGED reasoner, a ceiling (oracle), not a stand-in
+"""``oracle``: the offline, deterministic, PRIVILEGED reasoner, a ceiling, not a stand-in
 for a VLM: the engine gives it the instance record and the true pose of every frame.
 
 It answers from the frames the harness chose, the true robot pose at those frames and the goals of
@@ -38,8 +38,8 @@ def _target_of(text: str) -> tuple[str, str] | None:
     return (m.group(2), m.group(1)) if m else None
 
 
-class GroundedReasoner:
-    name = "grounded"
+class OracleReasoner:
+    name = "oracle"
     privileged = True  # reads true poses and the instance record: ceilings only
 
     def __init__(self, error_rate: float = 0.2, seed: int = 0, min_pixels: int = 2):

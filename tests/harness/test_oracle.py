@@ -3,7 +3,7 @@ import numpy as np
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2 import suite
 from harness.reasoners.base import FrameView
-from harness.reasoners.grounded import GroundedReasoner
+from harness.reasoners.oracle import OracleReasoner
 from harness.reasoners.schema import validate_reply
 
 
@@ -23,7 +23,7 @@ def _frame(R, xy, yaw, codes=()):
 
 def test_plan_follows_the_instruction_in_order():
     truth = _truth()
-    plan = validate_reply("plan", GroundedReasoner().answer("plan", {"instruction": truth["instance"]["instruction"]},
+    plan = validate_reply("plan", OracleReasoner().answer("plan", {"instruction": truth["instance"]["instruction"]},
                                                             [], "k", truth=truth))
     targets = [g["target"] for g in plan["goals"]]
     assert targets == [f"{g['color']} {g['cls']}" for g in truth["instance"]["goals"]]
@@ -31,7 +31,7 @@ def test_plan_follows_the_instruction_in_order():
 
 def test_goal_status_is_grounded_in_frames_and_position():
     truth = _truth()
-    r = GroundedReasoner(error_rate=0.0)
+    r = OracleReasoner(error_rate=0.0)
     g = truth["instance"]["goals"][-1]
     goal = {"instruction": "x", "completion": "y", "target": f"{g['color']} {g['cls']}"}
     code = C.semantic_code(g["cls"], g["color"])
@@ -53,7 +53,7 @@ def test_errors_are_deterministic_and_near_the_goal_only():
     g = truth["instance"]["goals"][-1]
     goal = {"instruction": "x", "completion": "y", "target": f"{g['color']} {g['cls']}"}
     code = C.semantic_code(g["cls"], g["color"])
-    r = GroundedReasoner(error_rate=0.5, seed=3)
+    r = OracleReasoner(error_rate=0.5, seed=3)
     near = np.array(g["point"])
     answers = [r.answer("goal_status", {"goal": goal}, [_frame(R, near, 0.0, [code])], "k", truth=truth)["reached"]
                for R in range(40)]
@@ -68,7 +68,7 @@ def test_errors_are_deterministic_and_near_the_goal_only():
 def test_task_status_needs_evidence_for_every_remaining_goal():
     truth = _truth()
     goals = truth["instance"]["goals"]
-    r = GroundedReasoner(error_rate=0.0)
+    r = OracleReasoner(error_rate=0.0)
     plan = [{"instruction": "x", "completion": "y", "target": f"{g['color']} {g['cls']}"} for g in goals]
     last = goals[-1]
     code = C.semantic_code(last["cls"], last["color"])
