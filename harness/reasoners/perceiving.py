@@ -50,10 +50,11 @@ OTHER_CLASS_SIMILARITY = 0.7  # a same-coloured landmark of another class
 RANGE_NOISE = (0.05, 0.6)  # relative depth-reading SD = (1 - skill) * (a + b * near / FAR_M)
 REACH_SLACK_M = 0.15  # "right in front": nearest depth within the class's stop distance + this
 DOOR_NEAR_M = 2.5  # a doorway seen this near and CENTRED_DEG centred is a passage's start
-DOOR_PAST_M = 0.3  # carried this far beyond the doorway's plane: through it
+DOOR_PAST_M = 0.1  # the body's centre carried this far beyond the doorway's plane (the camera 0.4 m): through it
 DOOR_LATERAL_M = 1.0  # ... and no further than this to its side
 CENTRED_DEG = 35.0
 CAMERA_FORWARD_M = C.CAMERA_FORWARD  # the camera sits ahead of the odometry's origin
+CAMERA_HEIGHT_M = C.CAMERA_HEIGHT  # ... and this high: a floor point's depth is its slant range
 _PLANNER = OracleReasoner(error_rate=0.0)  # its plan parses the instruction text only
 
 
@@ -164,9 +165,13 @@ class PerceivingReasoner(Perceiver):
             then = _odometry(earlier)
             if s is None or then is None or abs(math.degrees(_bearing(s))) >= CENTRED_DEG:
                 continue
+            if s.rows[1] >= earlier.segmentation.shape[0] - 1:
+                continue  # the mat runs out of the frame's bottom: its near edge, where we measure from, is unseen
             d = self.range_m(s, earlier)
             if d > DOOR_NEAR_M:
                 continue
+            # the nearest depth is the slant range to the mat's near edge on the floor; along the floor:
+            d = math.sqrt(max(d * d - CAMERA_HEIGHT_M ** 2, 0.0))
             heading = then[2] + _bearing(s)
             u = np.array([math.cos(heading), math.sin(heading)])
             # the doorway's plane: past the mat's near edge (its half depth) from the camera

@@ -110,7 +110,7 @@ def test_the_same_view_gets_the_same_answer():
 
 def test_doorway_is_passed_only_with_motion_past_it():
     r = PerceivingReasoner(skill=1.0)
-    door = _frame(0, [(DOOR, (14, 30), (12, 28), 1.5)])
+    door = _frame(0, [(DOOR, (14, 26), (12, 28), 1.5)])  # the mat's near edge above the frame's bottom
     goal = {"goal": _goal("blue doorway")}
     assert not _ask(r, "goal_status", goal, [door])["reached"]  # one view of it ahead: not through
     through = _frame(1, odo=(3.0, 0.1, 0.0))
@@ -124,11 +124,15 @@ def test_doorway_is_passed_only_with_motion_past_it():
     assert not _ask(r, "goal_status", goal, [post])["reached"]
     at_mat = _frame(1, [(DOOR, (24, 30), (4, 36), 0.4)])  # its mat right ahead: not through yet
     assert not _ask(r, "goal_status", goal, [at_mat])["reached"]
+    assert not _ask(r, "goal_status", goal, [at_mat, through])["reached"]  # its near edge unseen: no plane
+    near = _frame(0, [(DOOR, (20, 28), (10, 30), 0.6)])  # 0.6 m slant range from 0.35 m up: 0.49 m along the floor
+    assert _ask(r, "goal_status", goal, [near, _frame(1, odo=(1.25, 0.0, 0.0))])["reached"]
+    assert not _ask(r, "goal_status", goal, [near, _frame(1, odo=(1.0, 0.0, 0.0))])["reached"]
 
 
 def test_task_status_needs_a_frame_for_every_remaining_goal():
     r = PerceivingReasoner(skill=1.0)
-    door = _frame(0, [(DOOR, (14, 30), (12, 28), 1.5)])
+    door = _frame(0, [(DOOR, (14, 26), (12, 28), 1.5)])  # the mat's near edge above the frame's bottom
     final = _frame(5, [(SOFA, (4, 26), (2, 38), 0.8)], odo=(4.0, 0.0, 0.0))
     plan = [_goal("blue doorway"), _goal("red sofa")]
     assert _ask(r, "task_status", {"remaining": plan}, [door, final])["complete"]
