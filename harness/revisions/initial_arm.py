@@ -15,9 +15,11 @@ harness, each an editable policy with named parameters and each switchable off t
 - completion     ("completion"):   the stop is declared only when the reasoner confirms every
                                    lasting stage (an "open" that a later "close" undoes is left
                                    out), earlier ones included, against the latest frame; an earlier
-                                   stage found undone again is rolled back to (at most
-                                   ``max_rollbacks`` times). Off: stop when the VLA stops on the
-                                   last stage.
+                                   stage seen undone again (its object in view) is rolled back to
+                                   (at most ``max_rollbacks`` times); where the check fails only on
+                                   earlier stages it cannot see now (each confirmed at its
+                                   checkpoint, none seen undone), the stop is declared. Off: stop
+                                   when the VLA stops on the last stage.
 
 Why the completion check looks at earlier stages: on a table, a later motion can undo an earlier
 placement (an arm that sweeps past knocks the peach off the plate), and the instruction asks for
@@ -109,17 +111,21 @@ def _remaining(s: State) -> list:
 
 
 def _first_undone(s: State, R: int, reasoner):
-    """The first earlier lasting stage the reasoner no longer sees done (None if all look done)."""
+    """The first earlier lasting stage the reasoner sees undone: its index, -1 if it sees none undone,
+    None if it could not answer. Asked with the completion check's own frames; only a stage whose
+    object is in view counts, since an object that the arm or a container wall hides now is no sign
+    that its stage, confirmed at its checkpoint, came undone."""
     lasting = _lasting(s.goals)
     for k, g in enumerate(s.goals[:-1]):
         if g not in lasting:
             continue
         try:
-            if not reasoner.ask("goal_status", goal=g, frames=[R])["reached"]:
-                return k
+            status = reasoner.ask("goal_status", goal=g, frames=_frames(s, R))
         except ReasonerError:
             return None
-    return None
+        if status["visible"] and not status["reached"]:
+            return k
+    return -1
 
 
 def step(s: State, obs, reasoner):
@@ -153,9 +159,12 @@ def step(s: State, obs, reasoner):
                     evidence = verdict["evidence"]
                 except ReasonerError:
                     stop = False
-                if not stop and p.task_plan and s.rollbacks < p.max_rollbacks:
+                if not stop and p.task_plan:
                     back = _first_undone(s, R, reasoner)
-                    if back is not None:
+                    if back == -1:  # the final stage done now, no earlier one seen undone: the check
+                        stop = True  # failed only on what it cannot see (a still scene shows it no better)
+                        mechanisms.append("completion_unseen")
+                    elif back is not None and s.rollbacks < p.max_rollbacks:
                         s.index, s.mode, s.retries, s.confirmations = back, "recover", 1, 0
                         s.rollbacks += 1
                         s.query, refresh, progress = _stage_query(s), True, "rollback"
