@@ -17,8 +17,9 @@ in the bowl), as any reader would take it, never from the instance's stage predi
 - On another object: above it and over it; Not On: the object seen, and not on it;
 - Open / Closed: how far the drawer's front stands out of the cabinet's front, both read from
   their blobs;
-- an object that no frame shows cannot be confirmed, except one that an earlier supplied frame
-  showed in the drawer, now shut.
+- an object the latest frame does not show is confirmed only where an earlier supplied frame showed
+  it in / on its place and nothing shows it taken since (the place still in view, the hand not
+  closed on anything; the drawer: shut since): hidden by the arm, a container's wall or the drawer.
 
 A small or partly hidden blob is missed, and a look-alike (similar colour, similar shape) is taken
 for it now and then, with probabilities that grow with difficulty and with ``1 - skill`` (see
@@ -183,12 +184,16 @@ class PerceivingArmReasoner(Perceiver):
         sd = (1.0 - self.skill) * SLIDE_NOISE * (1.0 + 2.0 * self._difficulty(drawer))
         return q + sd * normal(self.seed, "slide", drawer.summary(), cabinet.summary())
 
+    def _closed(self, frame: FrameView) -> bool:
+        """The fingers closed on something (proprioception: their gap)."""
+        p = frame.proprioception if isinstance(frame.proprioception, dict) else {}
+        return "gripper" in p and HOLD_WIDTH_M[0] < float(p["gripper"]) < HOLD_WIDTH_M[1]
+
     def _held(self, frame: FrameView, xyz: np.ndarray) -> bool:
         p = frame.proprioception if isinstance(frame.proprioception, dict) else {}
-        if "ee" not in p or "gripper" not in p:
+        if "ee" not in p or not self._closed(frame):
             return False
-        closed = HOLD_WIDTH_M[0] < float(p["gripper"]) < HOLD_WIDTH_M[1]
-        return closed and float(np.linalg.norm(np.asarray(p["ee"], float) - xyz)) < HOLD_REACH_M
+        return float(np.linalg.norm(np.asarray(p["ee"], float) - xyz)) < HOLD_REACH_M
 
     # ---- judgements --------------------------------------------------------------------------------
     def holds(self, terms: list, frames: list[FrameView]) -> tuple[bool, str]:
@@ -206,7 +211,7 @@ class PerceivingArmReasoner(Perceiver):
             inner = term[1]
             if self.detect(latest, _code(inner[1])) is None:
                 return False, f"the {inner[1]} is not in view"
-            ok, _ = self._relation(inner, latest)
+            ok, _ = self._relation(inner, latest, frames[:-1])
             return (not ok), (f"the {inner[1]} is still {inner[0].lower()} the {inner[2]}" if ok else "it looks done")
         if term[0] in ("Open", "Closed"):
             q = self.slide(latest)
@@ -214,20 +219,29 @@ class PerceivingArmReasoner(Perceiver):
                 return False, "the drawer is not in view"
             ok = q >= OPEN_LOOKS_M if term[0] == "Open" else q <= CLOSED_LOOKS_M
             return ok, f"the drawer looks {'open' if q >= OPEN_LOOKS_M else 'shut' if q <= CLOSED_LOOKS_M else 'ajar'}"
-        ok, why = self._relation(term, latest)
-        if ok or why != "unseen" or term[2] != "drawer":
-            return ok, (f"the {term[1]} is not in view" if why == "unseen" else why)
-        # hidden now: an earlier frame showed it in the drawer, and the drawer is shut since
-        q = self.slide(latest)
-        if q is not None and q <= CLOSED_LOOKS_M:
+        ok, why = self._relation(term, latest, frames[:-1])
+        if ok or why != "unseen":
+            return ok, why
+        # hidden now (by the arm, a container's wall, a shut drawer): an earlier supplied frame showed
+        # it there, and nothing shows it taken away since: the place is still seen where it was (the
+        # drawer: shut) and the hand is not closed on anything
+        place = term[2]
+        if place == "drawer":
+            q = self.slide(latest)
+            still = q is not None and q <= CLOSED_LOOKS_M
+        else:
+            still = self.detect(latest, _code(place)) is not None and not self._closed(latest)
+        if still:
             for frame in reversed(frames[:-1]):
-                ok, _ = self._relation(term, frame)
+                ok, _ = self._relation(term, frame, frames[:frames.index(frame)])
                 if ok:
-                    return True, f"R_{frame.request_id} showed it in the drawer, shut since"
+                    return True, f"R_{frame.request_id} showed it {term[0].lower()} the {place}; hidden now"
         return False, f"the {term[1]} is not in view"
 
-    def _relation(self, term: list, frame: FrameView) -> tuple[bool, str]:
-        """In / On (subject, place) in one frame; why = "unseen" when the subject is not seen."""
+    def _relation(self, term: list, frame: FrameView, earlier: list = ()) -> tuple[bool, str]:
+        """In / On (subject, place) in one frame; why = "unseen" when the subject is not seen. An
+        object to stack on that this frame does not show (hidden under what was put on it) is where
+        the latest of the ``earlier`` frames that shows it saw it."""
         op, subject, place = term[0], term[1], term[2]
         blob = self.detect(frame, _code(subject))
         if blob is None:
@@ -236,10 +250,10 @@ class PerceivingArmReasoner(Perceiver):
         if self._held(frame, xyz):
             return False, f"the {subject} is still in the hand"
         if place in C.OBJECT_VOCAB:
-            under = self.detect(frame, _code(place))
-            if under is None:
+            seen_in = next((f for f in [frame, *reversed(earlier)] if self.detect(f, _code(place)) is not None), None)
+            if seen_in is None:
                 return False, f"the {place} is not in view"
-            u = self.position(frame, under)
+            u = self.position(seen_in, self.detect(seen_in, _code(place)))
             ok = np.linalg.norm(xyz[:2] - u[:2]) <= STACK_XY_M and xyz[2] >= u[2] + STACK_DZ_M
             return bool(ok), f"the {subject} {'is' if ok else 'is not'} on the {place}"
         fp = self._footprint(frame, place)

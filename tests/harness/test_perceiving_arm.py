@@ -99,6 +99,28 @@ def test_hidden_in_the_shut_drawer_needs_an_earlier_frame_that_showed_it():
     assert ask([put, shut]) and not ask([shut]) and not ask([put])
 
 
+def test_hidden_in_the_bowl_now_needs_an_earlier_frame_that_showed_it_and_nothing_taking_it():
+    r = PerceivingArmReasoner(skill=1.0)
+    goal = _goal("put the apple in the bowl", "apple")
+    put = _render(_bowl() + _obj(APPLE, 0.6, -0.1, 0.04), R=3)
+    hidden = _render(_bowl(), R=6)  # the apple out of sight (the arm, the bowl's wall)
+    assert _status(r, goal, [put, hidden])["reached"] and not _status(r, goal, [hidden])["reached"]
+    gripping = _render(_bowl(), {"ee": [0.3, 0.0, 0.3], "gripper": 0.05}, R=6)  # the hand closed on something
+    assert not _status(r, goal, [put, gripping])["reached"]
+    bowl_gone = _render([], R=6)
+    assert not _status(r, goal, [put, bowl_gone])["reached"]
+
+
+def test_a_block_hidden_under_what_was_stacked_on_it_is_where_it_was_seen():
+    r = PerceivingArmReasoner(skill=1.0)
+    goal = _goal("put the apple on the red block", "apple")
+    before = _render(_obj(RED_BLOCK, 0.55, 0.1, 0.02, half=0.02), R=1)
+    on_top = _render(_obj(APPLE, 0.55, 0.1, 0.07), R=5)  # the block under the apple: not in view
+    assert _status(r, goal, [before, on_top])["reached"] and not _status(r, goal, [on_top])["reached"]
+    beside = _render(_obj(APPLE, 0.4, 0.25, 0.03), R=5)
+    assert not _status(r, goal, [before, beside])["reached"]
+
+
 def test_a_look_alike_fools_it_at_low_skill_rarely_at_high():
     frame = _render(_bowl() + _obj(RED_BLOCK, 0.6, -0.1, 0.04, half=0.022))  # no apple anywhere
     goal = _goal("put the apple in the bowl", "apple")
