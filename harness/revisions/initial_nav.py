@@ -14,8 +14,14 @@ named parameters and each switchable off through ``Task.options`` (the runtime a
 - recovery       ("recover"):      when the VLA stops short, stalls or loses its target, a corrective
                                    query is kept until the target is back in view.
 - completion     ("completion"):   the stop is declared only when the reasoner confirms the final
-                                   goal against the remaining goals. Off: stop when the VLA stops on
-                                   the last goal.
+                                   goal against the remaining goals on ``confirm_stop`` consecutive
+                                   boundaries. Off: stop when the VLA stops on the last goal.
+
+Why the stop is confirmed on two boundaries while a goal advances on one: an advance that was
+premature still leaves the later goals and the completion check to catch it, but the stop ends the
+episode and nothing can take it back; a reasoner judging from one frame errs now and then (a
+target at the edge of its stopping distance while the robot is still moving), so the one
+irreversible decision gets a second look, one boundary later.
 
 Why the reasoner gets the recent frames: whether a goal is reached is not always visible in one
 frame. A doorway passage is the clearest case: ahead of it, however near, the robot has not passed
@@ -45,6 +51,7 @@ class Params:
     compact_context: bool = False
     vla_frames: int = 4  # frames of the VLA's buffer it attends to
     confirm_boundaries: int = 1  # consecutive "reached" answers before a goal advances
+    confirm_stop: int = 2  # consecutive boundaries the completion check must pass before the stop
     stall_boundaries: int = 2  # boundaries without motion that count as a stall
     stall_distance: float = 0.10  # metres
     lost_boundaries: int = 3  # boundaries without the target in view that count as lost
@@ -66,6 +73,7 @@ class State:
     last_seen: int = -1  # R_i of the last boundary with the current target in view
     positions: list = field(default_factory=list)
     recover_since: int = -1
+    stop_votes: int = 0  # consecutive boundaries the completion check has passed
     seen: list = field(default_factory=list)  # R_i of the boundaries so far (the recent frames)
 
 
@@ -127,6 +135,8 @@ def step(s: State, obs, reasoner):
     s.confirmations = s.confirmations + 1 if status["reached"] else 0
     stopped = bool(obs.executor_feedback.get("stopped"))
 
+    if not (last and s.confirmations >= p.confirm_boundaries):
+        s.stop_votes = 0
     if s.confirmations >= p.confirm_boundaries:
         mechanisms.append("progress")
         if last:
@@ -136,9 +146,10 @@ def step(s: State, obs, reasoner):
                 try:
                     verdict = reasoner.ask("task_status", remaining=remaining,
                                            frames=_reasoner_frames(s, R))
-                    stop = bool(verdict["complete"])
+                    s.stop_votes = s.stop_votes + 1 if verdict["complete"] else 0
                 except ReasonerError:
-                    stop = False
+                    s.stop_votes = 0
+                stop = s.stop_votes >= p.confirm_stop
             else:
                 stop = stopped
             progress = "complete" if stop else "hold"

@@ -70,6 +70,28 @@ def test_navigation_reasoner_sees_checkpoints_the_recent_frames_and_the_latest()
     assert rs3.asks[-1][1]["frames"] == [3]  # no checkpoints yet, no recent frames: the latest only
 
 
+def test_navigation_stop_needs_the_completion_check_on_two_boundaries_in_a_row():
+    nav = _load("initial_nav")
+    complete = {0: False, 1: True, 2: False, 3: True, 4: True}
+
+    def answer(kind, payload):
+        if kind == "plan":
+            return {"goals": GOALS[:1]}
+        if kind == "task_status":
+            return {"complete": complete[payload["frames"][-1]], "evidence": ""}
+        return {"reached": True, "visible": True, "direction": "ahead", "evidence": ""}
+    rs = Script(answer)
+    s = nav.reset(Task("i", "do 0", "navila-lh"), rs)
+    stops = []
+    for R in range(5):
+        h = nav.step(s, _obs(R), rs)
+        s = h.state
+        stops.append(h.stop)
+    assert stops == [False, False, False, False, True]  # one pass (R1, R3) is not enough; R3 and R4 are
+    s = nav.reset(Task("i", "do 0", "navila-lh", options={"confirm_stop": 1}), rs)
+    assert nav.step(s, _obs(1), rs).stop
+
+
 def test_table_top_completion_checks_earlier_stages_and_rolls_back_to_an_undone_one():
     arm = _load("initial_arm")
     undone = {"flag": True}
