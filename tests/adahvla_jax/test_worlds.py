@@ -29,6 +29,15 @@ def test_the_fake_world_runs_through_evaluate(tmp_path):
     assert saved["config"]["env"]["suite"] == "fake-lh" and len(list((tmp_path / "run" / "evidence").iterdir())) == res["n_rollouts"]
 
 
+def test_the_fake_world_keeps_its_oracle_default_and_has_a_perceiving_reasoner():
+    run = build_run(FAKE)
+    assert run.config.harness.reasoner == "oracle" and run.reasoner.privileged  # its default, resolved
+    cfg = replace(FAKE, harness=HarnessConfig(reasoner="perceiving"))
+    res = evaluate(cfg, None, show_progress=False)
+    assert res["config"]["harness"]["reasoner"] == "perceiving" and res["n_failed"] == 0
+    assert 0.3 < res["success_rate"] <= 1.0
+
+
 def test_a_world_is_one_registration():
     spec = replace(get_world("fake"), name="fake-2", suites={"fake-2-lh": "tests.fake_world:load"})
     register_world(spec)
