@@ -15,12 +15,8 @@ harness, each an editable policy with named parameters and each switchable off t
 - completion     ("completion"):   the stop is declared only when the reasoner confirms every
                                    lasting stage (an "open" that a later "close" undoes is left
                                    out), earlier ones included, against the latest frame; an earlier
-                                   stage seen undone again (its object in view) is rolled back to
-                                   (at most ``max_rollbacks`` times); where the check fails only on
-                                   earlier stages it cannot see now (each confirmed at its
-                                   checkpoint, none seen undone), the check passes. The stop is
-                                   declared once the check has passed on ``confirm_stop``
-                                   consecutive boundaries. Off: stop when the VLA stops on the
+                                   stage found undone again is rolled back to (at most
+                                   ``max_rollbacks`` times). Off: stop when the VLA stops on the
                                    last stage.
 
 Why the completion check looks at earlier stages: on a table, a later motion can undo an earlier
@@ -28,13 +24,6 @@ placement (an arm that sweeps past knocks the peach off the plate), and the inst
 the final state, not for each stage once. An engineer who writes a completion check before any
 adaptation checks what the instruction asks for; checking only the last stage would be a
 weakened design.
-
-Why the stop is declared on one passed check here (the navigation harness takes two): a second
-look would need the arm held still in between, and this VLA cannot be: given no instruction it
-idles with its fingers closing, and given the stage again it redoes it (a retry picks a placed
-object up again). Measured on the dev split with the perceiving reasoner, ``confirm_stop = 2``
-lost more declarations than it saved false ones (SR 37.8, and 42.2 with an empty
-instruction in between, against 46.7).
 """
 
 from __future__ import annotations
@@ -55,7 +44,6 @@ class Params:
     compact_context: bool = False
     vla_frames: int = 4
     confirm_boundaries: int = 1  # consecutive "reached" answers before a stage advances
-    confirm_stop: int = 1  # consecutive boundaries the completion check must pass before the stop (see below)
     max_retries: int = 3  # corrective retries of one stage before moving on regardless
     checkpoints: int = 4  # stage-confirmation frames kept for the reasoner
     max_rollbacks: int = 3  # returns to an earlier stage found undone (then: keep checking)
@@ -74,7 +62,6 @@ class State:
     checkpoints: list = field(default_factory=list)
     check: list = field(default_factory=list)  # without a task plan: the stages completion checks
     rollbacks: int = 0
-    stop_votes: int = 0  # consecutive boundaries the completion check has passed
 
 
 def reset(task, reasoner):
@@ -122,21 +109,17 @@ def _remaining(s: State) -> list:
 
 
 def _first_undone(s: State, R: int, reasoner):
-    """The first earlier lasting stage the reasoner sees undone: its index, -1 if it sees none undone,
-    None if it could not answer. Asked with the completion check's own frames; only a stage whose
-    object is in view counts, since an object that the arm or a container wall hides now is no sign
-    that its stage, confirmed at its checkpoint, came undone."""
+    """The first earlier lasting stage the reasoner no longer sees done (None if all look done)."""
     lasting = _lasting(s.goals)
     for k, g in enumerate(s.goals[:-1]):
         if g not in lasting:
             continue
         try:
-            status = reasoner.ask("goal_status", goal=g, frames=_frames(s, R))
+            if not reasoner.ask("goal_status", goal=g, frames=[R])["reached"]:
+                return k
         except ReasonerError:
             return None
-        if status["visible"] and not status["reached"]:
-            return k
-    return -1
+    return None
 
 
 def step(s: State, obs, reasoner):
@@ -159,8 +142,6 @@ def step(s: State, obs, reasoner):
     evidence = status.get("evidence", "")
     s.confirmations = s.confirmations + 1 if status["reached"] else 0
 
-    if not (last and s.confirmations >= p.confirm_boundaries):
-        s.stop_votes = 0
     if s.confirmations >= p.confirm_boundaries:
         mechanisms.append("progress")
         if last:
@@ -168,23 +149,17 @@ def step(s: State, obs, reasoner):
                 mechanisms.append("completion")
                 try:
                     verdict = reasoner.ask("task_status", remaining=_remaining(s), frames=_frames(s, R))
-                    passed = bool(verdict["complete"])
+                    stop = bool(verdict["complete"])
                     evidence = verdict["evidence"]
                 except ReasonerError:
-                    passed = False
-                back = None
-                if not passed and p.task_plan:
+                    stop = False
+                if not stop and p.task_plan and s.rollbacks < p.max_rollbacks:
                     back = _first_undone(s, R, reasoner)
-                    if back == -1:  # the final stage done now, no earlier one seen undone: the check
-                        passed = True  # failed only on what it cannot see (a still scene shows it no better)
-                        mechanisms.append("completion_unseen")
-                s.stop_votes = s.stop_votes + 1 if passed else 0
-                stop = s.stop_votes >= p.confirm_stop
-                if not passed and back is not None and back >= 0 and s.rollbacks < p.max_rollbacks:
-                    s.index, s.mode, s.retries, s.confirmations = back, "recover", 1, 0
-                    s.rollbacks += 1
-                    s.query, refresh, progress = _stage_query(s), True, "rollback"
-                    mechanisms.append("rollback")
+                    if back is not None:
+                        s.index, s.mode, s.retries, s.confirmations = back, "recover", 1, 0
+                        s.rollbacks += 1
+                        s.query, refresh, progress = _stage_query(s), True, "rollback"
+                        mechanisms.append("rollback")
             else:
                 stop = stopped
             if stop:

@@ -102,7 +102,7 @@ def test_table_top_completion_checks_earlier_stages_and_rolls_back_to_an_undone_
         if kind == "task_status":
             return {"complete": not undone["flag"], "evidence": "ok" if not undone["flag"] else "0 undone"}
         g = payload["goal"]["instruction"]
-        return {"reached": not (g == "do 0" and undone["flag"] and payload["frames"][-1] >= 2),
+        return {"reached": not (g == "do 0" and undone["flag"] and len(payload["frames"]) == 1 and payload["frames"][0] >= 2),
                 "visible": True, "direction": "ahead", "evidence": ""}
     rs = Script(answer)
     s = arm.reset(Task("i", "do 0, do 1, then do 2", "arena-lh-l1"), rs)
@@ -127,15 +127,12 @@ def test_table_top_completion_checks_earlier_stages_and_rolls_back_to_an_undone_
 def test_table_top_rollbacks_are_bounded():
     arm = _load("initial_arm")
 
-    probe = {"next": False}  # the goal_status ask right after a failed completion check: the rollback's look
-
     def answer(kind, payload):
         if kind == "plan":
             return {"goals": GOALS[:2]}
         if kind == "task_status":
-            probe["next"] = True
             return {"complete": False, "evidence": ""}
-        undone_check, probe["next"] = probe["next"], False
+        undone_check = len(payload["frames"]) == 1 and payload["frames"][0] >= 1  # the rollback's look
         return {"reached": payload["goal"]["instruction"] != "do 0" or not undone_check,
                 "visible": True, "direction": "ahead", "evidence": ""}
     rs = Script(answer)
@@ -146,25 +143,3 @@ def test_table_top_rollbacks_are_bounded():
         s = h.state
         progress.append(h.progress)
     assert progress.count("rollback") == 2 and not h.stop
-
-
-def test_table_top_completion_declares_when_earlier_stages_are_only_unseen():
-    """An earlier stage confirmed at its checkpoint whose object is hidden now (not visible, so not
-    judged done) is no reason to roll back, and a still scene will show it no better: declare."""
-    arm = _load("initial_arm")
-
-    def answer(kind, payload):
-        if kind == "plan":
-            return {"goals": GOALS}
-        if kind == "task_status":
-            return {"complete": False, "evidence": "thing 0 not in view"}
-        hidden = payload["goal"]["instruction"] == "do 0" and payload["frames"][-1] >= 2
-        return {"reached": not hidden, "visible": not hidden, "direction": "unknown", "evidence": ""}
-    rs = Script(answer)
-    s = arm.reset(Task("i", "do 0, do 1, then do 2", "arena-lh-l1"), rs)
-    for R in range(3):
-        h = arm.step(s, _obs(R), rs)
-        s = h.state
-    assert h.stop and h.progress == "complete" and "completion_unseen" in h.mechanisms
-    probes = [p for k, p in rs.asks if k == "goal_status" and p["goal"]["instruction"] == "do 0" and p["frames"][-1] == 2]
-    assert probes and all(len(p["frames"]) > 1 for p in probes)  # with the checkpoints, not the latest frame alone
