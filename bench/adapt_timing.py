@@ -95,6 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="evaluate: repeats of the 40 test instances")
     ap.add_argument("--restarts", default="1,3", help="adapt: comma list of --restarts values to time")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
+    ap.add_argument("--keep", type=Path, default=None, help="keep the timed runs' folders here (default: a temp dir)")
     args = ap.parse_args(argv)
     from envs_mjx.physics import default_backend
     backend = args.backend or default_backend()
@@ -108,12 +109,14 @@ def main(argv=None) -> int:
         doc = {"device": info, "backend": backend, "rows": rows}
         (args.out / f"{stem}.json").write_text(json.dumps(doc, indent=1))
     with tempfile.TemporaryDirectory() as tmp:
+        where = Path(tmp) if args.keep is None else args.keep
+        where.mkdir(parents=True, exist_ok=True)
         if "evaluate" in args.what:
-            rows += evaluate_rows(Path(tmp), backend, args.repeats, env)
+            rows += evaluate_rows(where, backend, args.repeats, env)
             save()
         if "adapt" in args.what:
             for n in [int(x) for x in args.restarts.split(",") if x]:
-                rows += adapt_rows(Path(tmp), backend, [n], env)
+                rows += adapt_rows(where, backend, [n], env)
                 save()
     plot(rows, args.out / f"{stem}.png", f"{info['device_kind']} ({backend}): where the main jobs' time goes")
     for r in rows:
