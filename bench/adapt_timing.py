@@ -23,9 +23,16 @@ from pathlib import Path
 from bench.common import ROOT, device_info
 
 
+TIMEOUT_S = None  # --timeout: a command still running then is stopped and recorded with rc 124
+
+
 def _run(cmd: list[str], env: dict) -> tuple[float, int, str]:
     t = time.perf_counter()
-    p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+    try:
+        p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=TIMEOUT_S)
+    except subprocess.TimeoutExpired as e:
+        err = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else (e.stderr or "")
+        return time.perf_counter() - t, 124, f"stopped after {TIMEOUT_S} s\n" + err[-2000:]
     return time.perf_counter() - t, p.returncode, p.stderr[-2000:]
 
 
@@ -96,7 +103,10 @@ def main(argv=None) -> int:
     ap.add_argument("--restarts", default="1,3", help="adapt: comma list of --restarts values to time")
     ap.add_argument("--out", type=Path, default=ROOT / "bench" / "results")
     ap.add_argument("--keep", type=Path, default=None, help="keep the timed runs' folders here (default: a temp dir)")
+    ap.add_argument("--timeout", type=float, default=None, help="seconds any one command may run")
     args = ap.parse_args(argv)
+    global TIMEOUT_S
+    TIMEOUT_S = args.timeout
     from envs_mjx.physics import default_backend
     backend = args.backend or default_backend()
     info = device_info()
