@@ -32,6 +32,7 @@ _pool: ProcessPoolExecutor | None = None
 _pool_size = 0
 _progress: mp.Queue | None = None
 _worker_progress = None  # in a worker: the queue its shares report boundaries to
+_batches = 0  # split batches so far: tags their progress lines
 
 
 def cores() -> int:
@@ -58,17 +59,15 @@ def _init(progress: mp.Queue, cache_dir: str) -> None:
 
 
 def _run_share(blob: bytes):
-    """In a worker: one share of a batch (pickled by the caller); its outcomes and timing."""
+    """In a worker: one share of a batch (pickled by the caller); its outcomes."""
     from adahvla_jax.engine import run_batch
     from adahvla_jax.evidence import EvidenceLog
     from adahvla_jax.worlds import register_world
     token, world, items, suite, env_config, executor, revisions, reasoner, rollout, dirs = pickle.loads(blob)
     register_world(world)  # a world registered at run time in the caller (module:attr or a test's)
     evidence = EvidenceLog(dirs, items) if dirs else None
-    timing: dict = {}
-    outcomes = run_batch(items, suite, env_config, executor, revisions, reasoner, rollout, evidence,
-                         lambda R, n: _worker_progress.put((token, R, n)), timing)
-    return outcomes, timing
+    return run_batch(items, suite, env_config, executor, revisions, reasoner, rollout, evidence,
+                     lambda R, n: _worker_progress.put((token, R, n)))
 
 
 def _get_pool(n: int) -> tuple[ProcessPoolExecutor, mp.Queue]:
@@ -102,15 +101,21 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
 
     from adahvla_jax.engine import run_batch
     from adahvla_jax.evidence import EvidenceLog
+    global _batches
     threads = max(1, (env_config.nthread or cores()) // n)
-    env_config = replace(env_config, nthread=threads)
+
+    def here(idx, progress=None, timing=None, nthread=threads):  # a share rolled out in this process
+        mine = [items[i] for i in idx]
+        return run_batch(mine, suite, replace(env_config, nthread=nthread), executor, revisions, reasoner, rollout,
+                         EvidenceLog([dirs[i] for i in idx], mine) if dirs else None, progress, timing)
     parts = [list(range(k, len(items), n)) for k in range(n)]  # interleaved: the shares' lengths alike
+    _batches += 1
     try:  # everything a share needs, or run unsplit (a world or executor that cannot travel)
-        blobs = [pickle.dumps((k, world, [items[i] for i in idx], suite, env_config, executor, revisions, reasoner,
-                               rollout, [dirs[i] for i in idx] if dirs else None)) for k, idx in enumerate(parts)]
+        blobs = [pickle.dumps(((_batches, k), world, [items[i] for i in idx], suite, replace(env_config, nthread=threads),
+                               executor, revisions, reasoner, rollout, [dirs[i] for i in idx] if dirs else None))
+                 for k, idx in enumerate(parts)]
     except (pickle.PicklingError, TypeError, AttributeError):
-        return run_batch(items, suite, replace(env_config, nthread=threads * n), executor, revisions, reasoner,
-                         rollout, EvidenceLog(dirs, items) if dirs else None, progress, timing), 1
+        return here(range(len(items)), progress, timing, threads * n), 1
     pool, progress_q = _get_pool(n - 1)
     futures = [pool.submit(_run_share, blob) for blob in blobs[1:]]
     live = {k: len(idx) for k, idx in enumerate(parts)}
@@ -127,37 +132,31 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
     def drain():
         while not stop.is_set():
             try:
-                report(*progress_q.get(timeout=0.2))
+                (batch, k), R, n_active = progress_q.get(timeout=0.2)
             except queue.Empty:
-                pass
+                continue
+            if batch == _batches:  # not a late line of an earlier batch
+                report(k, R, n_active)
     t = threading.Thread(target=drain, daemon=True)
     t.start()
     try:
-        mine = [items[i] for i in parts[0]]
-        evidence = EvidenceLog([dirs[i] for i in parts[0]], mine) if dirs else None
         own_timing: dict = {}
-        first = run_batch(mine, suite, env_config, executor, revisions, reasoner, rollout, evidence,
-                          lambda R, n_active: report(0, R, n_active), own_timing)
-        rest = []
+        results = [here(parts[0], lambda R, n_active: report(0, R, n_active), own_timing)]
         for k, f in enumerate(futures, start=1):
             try:
-                rest.append(f.result())
+                results.append(f.result())
             except Exception as e:  # noqa: BLE001 - a worker died (killed, out of memory) or could not
                 # import what its share needs (a policy class of a script): the share runs here instead
                 what = "died" if isinstance(e, BrokenProcessPool) else f"failed: {type(e).__name__}: {e}"
                 print(f"warning: the local process of share {k} {what}; rolling its share out here", file=sys.stderr)
                 if isinstance(e, BrokenProcessPool):
                     shutdown()
-                idx = parts[k]
-                share_t: dict = {}
-                rest.append((run_batch([items[i] for i in idx], suite, env_config, executor, revisions, reasoner,
-                                       rollout, EvidenceLog([dirs[i] for i in idx], [items[i] for i in idx])
-                                       if dirs else None, None, share_t), share_t))
+                results.append(here(parts[k]))
     finally:
         stop.set()
         t.join()
     out = [None] * len(items)
-    for idx, outcomes in zip(parts, [first] + [r[0] for r in rest]):
+    for idx, outcomes in zip(parts, results):
         for i, o in zip(idx, outcomes):
             out[i] = o
     if timing is not None:  # this process's share; the others ran beside it
