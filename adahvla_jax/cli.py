@@ -16,6 +16,8 @@ import os
 import sys
 from pathlib import Path
 
+from envs_mjx.jax_setup import add_cache_option  # noqa: F401 - adapt.cli's too
+
 
 def positive_int(text: str) -> int:
     try:
@@ -105,13 +107,6 @@ def build_parser() -> argparse.ArgumentParser:
     add_cache_option(ap)
     ap.add_argument("--no-progress", action="store_true")
     return ap
-
-
-def add_cache_option(ap) -> None:
-    from envs_mjx.jax_setup import default_cache_dir
-    ap.add_argument("--jax-cache", default=default_cache_dir(), metavar="DIR",
-                    help="JAX's persistent compilation cache: a repeated run loads its compiled segments "
-                         "(default %(default)s; '' turns it off)")
 
 
 def config_from_args(args, process: int = 0, processes: int = 1):

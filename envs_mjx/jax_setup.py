@@ -44,10 +44,27 @@ def compilation_cache(path: str | os.PathLike | None) -> None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
+# Overrides the CLIs' default cache folder; "" turns the cache off (the test suite does, so that
+# it measures what a cold CI machine compiles).
+CACHE_ENV = "ADAHVLA_JAX_CACHE"
+
+
 def default_cache_dir() -> str:
-    """~/.cache/adahvla-jax/xla (XDG_CACHE_HOME honoured): the CLIs' default compilation cache."""
+    """The CLIs' default compilation cache: $ADAHVLA_JAX_CACHE when set ("" for none), else
+    ~/.cache/adahvla-jax/xla (XDG_CACHE_HOME honoured)."""
+    if CACHE_ENV in os.environ:
+        return os.environ[CACHE_ENV]
     root = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return os.path.join(root, "adahvla-jax", "xla")
+
+
+def add_cache_option(ap) -> None:
+    """``--jax-cache DIR`` on an argparse parser, for every CLI that compiles (pass its value to
+    ``compilation_cache``)."""
+    ap.add_argument("--jax-cache", default=default_cache_dir(), metavar="DIR",
+                    help="JAX's persistent compilation cache: a repeated run loads its compiled programs "
+                         f"instead of compiling them again (default %(default)r, from ${CACHE_ENV} when set; "
+                         "'' turns it off)")
 
 
 # Matrix products in MJX physics. On an Ampere or Hopper GPU, JAX's default float32 dot rounds

@@ -3,15 +3,28 @@
 import os
 from pathlib import Path
 
+import pytest
+
 _SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "menagerie"
 if "MENAGERIE_ROOT" not in os.environ and _SHARED.is_dir():
     os.environ["MENAGERIE_ROOT"] = str(_SHARED)
 # MJX on a CPU needs an XLA flag before JAX starts (deep kinematic chains; see docs/architecture.md).
-from envs_mjx.jax_setup import prepare_jax  # noqa: E402
+from envs_mjx.jax_setup import CACHE_ENV, prepare_jax  # noqa: E402
 
 prepare_jax()
+# The suite measures what a cold CI machine compiles: the CLIs it runs (here or in subprocesses,
+# which inherit this) keep no persistent compilation cache.
+os.environ[CACHE_ENV] = ""
 
 # The fake world (tests/fake_world.py): engine, sandbox and adapt tests without Menagerie scenes.
 from adahvla_jax.worlds import register_world  # noqa: E402
 
 register_world("tests.fake_world:WORLD")
+
+
+@pytest.fixture(autouse=True)
+def _no_persistent_compilation_cache():
+    """A test that turned JAX's persistent cache on would warm every later test's compiles."""
+    yield
+    import jax
+    assert not jax.config.jax_compilation_cache_dir, "a test left JAX's persistent compilation cache on"
