@@ -11,10 +11,13 @@ on the CPU here; minutes of MJX compile on a GPU). Placing the copies on axis ``
 start avoids it.
 
 Import this module before any ``brax.training`` module; ``install()`` is idempotent and leaves a
-JAX that still has the functions alone. Remove once brax stops using them.
+JAX that still has the functions alone. Remove once brax stops using them. (``without_evaluator``
+is a patch of brax itself, applied only for the duration of a training run.)
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import jax
 import numpy as np
@@ -76,6 +79,31 @@ def stub_orbax_if_missing() -> bool:
     pkg.__path__ = []
     sys.modules.update({"orbax": pkg, "orbax.checkpoint": ckpt})
     return True
+
+
+class _NoEvaluator:
+    """Stands in for ``brax.training.acting.Evaluator`` where PPO runs with ``run_evals=False``."""
+
+    def __init__(self, *a, **k):
+        pass
+
+    def run_evaluation(self, *a, **k):
+        raise RuntimeError("brax_compat.without_evaluator: this training run has no evaluator")
+
+
+@contextlib.contextmanager
+def without_evaluator():
+    """brax 0.14.2's PPO builds its ``Evaluator`` even with ``run_evals=False``, and the
+    evaluator's constructor compiles a reset of ``num_eval_envs`` (128) randomised environments
+    that is then never run: 15-35 s of MJX compile on the 2-core CPU, a third of a smoke run's.
+    For a training run that does not evaluate, a stub stands in while it lasts."""
+    from brax.training import acting
+    real = acting.Evaluator
+    acting.Evaluator = _NoEvaluator
+    try:
+        yield
+    finally:
+        acting.Evaluator = real
 
 
 install()

@@ -18,6 +18,10 @@ and eval.png (every backend evaluated into --out) under --out.
 
 Episodes run in batches of --chunk; each finished batch is kept under OUT/partial/ until the run ends,
 so an interrupted run started again with the same settings goes on where it stopped.
+
+The MJX rollout program is kept in JAX's persistent cache (``--jax-cache``, default
+``~/.cache/adahvla-jax/xla`` as the other CLIs): a second run of the same chunk size loads it, and
+its ``compile_s`` is then the load time (eval_<backend>.json names the cache used).
 """
 
 from __future__ import annotations
@@ -82,7 +86,9 @@ def _body_velocities(qpos, qvel, xp):
 
 
 class MjxRunner:
-    """Per-step records [E, T, 5] (vx, vy, wz, z, up) on MJX, compiled once for ``batch`` episodes."""
+    """Per-step records [E, T, 5] (vx, vy, wz, z, up) on MJX, compiled once for ``batch`` episodes.
+    The initial kinematics (``mjx.forward``) are part of that one program: run eagerly, op by op, they
+    compiled some 1,900 small programs, over a minute on the 2-core CPU (the rollout takes 6-20 s)."""
 
     def __init__(self, policy, batch: int, nthread=None):
         import jax
@@ -91,7 +97,9 @@ class MjxRunner:
         self.model, fields, camera, nsub = _world(batch)
         self.phys, self.batch, self.nsub = MjxPhysics(self.model, fields, camera), batch, nsub
 
-        def rollout(m, d, cmds):
+        def rollout(m, qpos0, cmds):
+            d = self.phys.init(m, qpos0)
+
             def control(d, cmd):
                 d = self.phys.step(m, d, policy.ctrl(cmd, d.qpos, d.qvel), nsub)
                 return d, _body_velocities(d.qpos, d.qvel, jnp)
@@ -105,14 +113,14 @@ class MjxRunner:
         E, T, _ = cmds_step.shape
         # a short last chunk is padded with copies of its last episode: one compiled shape
         cmds = jnp.asarray(np.concatenate([cmds_step, np.repeat(cmds_step[-1:], self.batch - E, 0)]))
-        data = self.phys.init(self.phys.model, _starts(self.model, self.batch, seed))
+        qpos0 = jnp.asarray(_starts(self.model, self.batch, seed), jnp.float32)
         timing = {"compile_s": 0.0}
         if self._compiled is None:
             t = time.time()
-            self._compiled = self._fn.lower(self.phys.model, data, cmds).compile()
+            self._compiled = self._fn.lower(self.phys.model, qpos0, cmds).compile()
             timing["compile_s"] = time.time() - t
         t = time.time()
-        rec = np.asarray(jax.block_until_ready(self._compiled(self.phys.model, data, cmds)))[:E]
+        rec = np.asarray(jax.block_until_ready(self._compiled(self.phys.model, qpos0, cmds)))[:E]
         run_s = time.time() - t
         # physics steps as simulated, padding included: the rate is the engine's
         return rec, {**timing, "run_s": run_s, "policy_s": 0.0, "physics_steps": self.batch * T * self.nsub}
@@ -289,6 +297,7 @@ def plot(results: dict[str, dict], path: Path) -> bool:
 
 
 def main(argv=None) -> int:
+    from envs_mjx.jax_setup import add_cache_option, compilation_cache, prepare_jax
     ap = argparse.ArgumentParser(prog="python -m executors.locomotion.evaluate", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--backend", choices=("mjx", "mujoco", "both"), default="both")
@@ -303,9 +312,10 @@ def main(argv=None) -> int:
     ap.add_argument("--no-bar", action="store_true", help="no progress bar")
     ap.add_argument("--fresh", action="store_true",
                     help="ignore chunks kept under OUT/partial/ by an interrupted run with the same settings")
+    add_cache_option(ap)
     args = ap.parse_args(argv)
-    from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
+    compilation_cache(args.jax_cache)
     args.out.mkdir(parents=True, exist_ok=True)
     results = {}
     for b in (("mjx", "mujoco") if args.backend == "both" else (args.backend,)):
@@ -314,6 +324,7 @@ def main(argv=None) -> int:
             shutil.rmtree(partial, ignore_errors=True)
         res, _, _ = evaluate(b, args.episodes, args.seconds, args.seed, args.params, args.nthread, args.chunk,
                              partial, show_progress=not args.no_bar)
+        res["jax_cache"] = args.jax_cache or None
         results[b] = res
         (args.out / f"eval_{b}.json").write_text(json.dumps(res, indent=2))
         print(json.dumps({"backend": b, "episodes": res["episodes"], "fall_rate": res["fall_rate"],

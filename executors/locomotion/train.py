@@ -15,6 +15,10 @@ task, domain randomisation drawn on the host): about 7k env-steps/s on a 2-core 
 
 ``--time-budget-s`` stops training at the first progress point past the budget (counted from
 the start of this process, compilation included); the run is then reported as stopped early.
+
+Compiled programs are kept in JAX's persistent cache (``--jax-cache``, default
+``~/.cache/adahvla-jax/xla`` as the other CLIs), so a second run of the same configuration (a
+``--resume`` included) loads them instead of compiling again; train_info.json names the cache used.
 """
 
 from __future__ import annotations
@@ -163,7 +167,8 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
 
 
 def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s: float | None = None,
-          show_bar: bool = True, checkpoints: str = "orbax", backend: str = "mjx") -> dict:
+          show_bar: bool = True, checkpoints: str = "orbax", backend: str = "mjx",
+          jax_cache: str | None = None) -> dict:
     t0 = time.time()
     from executors.locomotion import brax_compat  # before brax.training
     if checkpoints == "none":
@@ -235,21 +240,22 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
                 print(f"checkpoint save failed, continuing without checkpoints: {ckpt_errors[0]}", flush=True)
         ppo_checkpoint.save = save_or_record
     try:
-        ppo.train(
-            environment=env, num_timesteps=ppo_cfg.num_timesteps, num_evals=ppo_cfg.num_evals,
-            num_envs=ppo_cfg.num_envs, episode_length=ppo_cfg.episode_length, batch_size=ppo_cfg.batch_size,
-            num_minibatches=ppo_cfg.num_minibatches, unroll_length=ppo_cfg.unroll_length,
-            num_updates_per_batch=ppo_cfg.num_updates_per_batch, discounting=ppo_cfg.discounting,
-            learning_rate=ppo_cfg.learning_rate, entropy_cost=ppo_cfg.entropy_cost,
-            clipping_epsilon=ppo_cfg.clipping_epsilon, max_grad_norm=ppo_cfg.max_grad_norm,
-            reward_scaling=ppo_cfg.reward_scaling, normalize_observations=True, seed=ppo_cfg.seed,
-            network_factory=network_factory,
-            randomization_fn=randomization,
-            run_evals=False, log_training_metrics=True,
-            progress_fn=rec.progress, policy_params_fn=rec.params,
-            save_checkpoint_path=str((ckpt_root / f"run{run_k}").resolve()) if checkpoints == "orbax" else None,
-            restore_checkpoint_path=str(restore.resolve()) if restore else None,
-        )
+        with brax_compat.without_evaluator():  # run_evals=False: brax's evaluator would compile for nothing
+            ppo.train(
+                environment=env, num_timesteps=ppo_cfg.num_timesteps, num_evals=ppo_cfg.num_evals,
+                num_envs=ppo_cfg.num_envs, episode_length=ppo_cfg.episode_length, batch_size=ppo_cfg.batch_size,
+                num_minibatches=ppo_cfg.num_minibatches, unroll_length=ppo_cfg.unroll_length,
+                num_updates_per_batch=ppo_cfg.num_updates_per_batch, discounting=ppo_cfg.discounting,
+                learning_rate=ppo_cfg.learning_rate, entropy_cost=ppo_cfg.entropy_cost,
+                clipping_epsilon=ppo_cfg.clipping_epsilon, max_grad_norm=ppo_cfg.max_grad_norm,
+                reward_scaling=ppo_cfg.reward_scaling, normalize_observations=True, seed=ppo_cfg.seed,
+                network_factory=network_factory,
+                randomization_fn=randomization,
+                run_evals=False, log_training_metrics=True,
+                progress_fn=rec.progress, policy_params_fn=rec.params,
+                save_checkpoint_path=str((ckpt_root / f"run{run_k}").resolve()) if checkpoints == "orbax" else None,
+                restore_checkpoint_path=str(restore.resolve()) if restore else None,
+            )
     except TimeBudgetReached as e:
         stopped_early = True
         print(str(e), flush=True)
@@ -262,7 +268,8 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     steps_this_run = rec.steps
     info = {
         **{k: meta_base[k] for k in ("env", "ppo", "device", "physics")},
-        "jax": jax.__version__, "checkpoints": checkpoints, "checkpoint_error": ckpt_errors[0] if ckpt_errors else None,
+        "jax": jax.__version__, "jax_cache": jax_cache or None,
+        "checkpoints": checkpoints, "checkpoint_error": ckpt_errors[0] if ckpt_errors else None,
         "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
         "env_steps_this_run": steps_this_run, "total_env_steps": offset + steps_this_run,
         "wall_s_this_run": wall, "wall_s_total": float(prev.get("wall_s_total", 0.0)) + wall,
@@ -296,6 +303,7 @@ def ship(run_dir: Path, dest: Path | None = None, note: str = "") -> dict:
 
 
 def main(argv=None) -> int:
+    from envs_mjx.jax_setup import add_cache_option, compilation_cache, prepare_jax
     ap = argparse.ArgumentParser(prog="python -m executors.locomotion.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/go2_locomotion"))
@@ -319,6 +327,7 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
                     help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
     ap.add_argument("--no-bar", action="store_true")
+    add_cache_option(ap)
     ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's policy into the package and exit")
     ap.add_argument("--note", default="", help="with --ship: a line for the training record")
     args = ap.parse_args(argv)
@@ -327,8 +336,8 @@ def main(argv=None) -> int:
         return 0
     if args.smoke:
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    from envs_mjx.jax_setup import prepare_jax
     prepare_jax()
+    compilation_cache(args.jax_cache)
     from envs_mjx.go2.joystick import JoystickConfig
     ppo_cfg = SMOKE if args.smoke else PPOConfig()
     over = {k: v for k, v in (("num_envs", args.num_envs), ("num_timesteps", args.num_timesteps),
@@ -341,7 +350,7 @@ def main(argv=None) -> int:
     if args.action_scale is not None:
         env_cfg = replace(env_cfg, action_scale=args.action_scale)
     train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,
-          checkpoints=args.checkpoints, backend=args.backend)
+          checkpoints=args.checkpoints, backend=args.backend, jax_cache=args.jax_cache)
     return 0
 
 
