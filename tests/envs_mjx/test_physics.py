@@ -1,6 +1,8 @@
 """The two physics backends: same MJCF, same per-instance layouts, same camera; parity over a
 short horizon (stated tolerances below)."""
 
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -32,15 +34,20 @@ def test_layouts_differ_within_one_batch():
 
 @pytest.fixture(scope="module")
 def both():
-    return _batch("mujoco"), _batch("mjx")
+    """The same instances on both engines, with MJX's initial state and physics step compiled once
+    for every test here (run eagerly, mjx.forward alone compiles some 1,900 small programs)."""
+    c, x = _batch("mujoco"), _batch("mjx")
+    jitted = SimpleNamespace(d0=jax.jit(x.physics.init)(x.physics.model, x.qpos0),
+                             step=jax.jit(lambda m, dd, u: x.physics.step(m, dd, u, x.nsub)))
+    return c, x, jitted
 
 
 @pytest.mark.slow
 def test_camera_parity(both):
-    c, x = both
+    c, x, jx = both
     s = c.init()
     seg_c, depth_c, gid_c = c.frames_host(s)
-    d = x.init()
+    d = jx.d0
     seg_x, depth_x, gid_x = jax.jit(lambda m, dd: x.frames_jax(m, dd, jnp.asarray(x.seg_table)))(x.physics.model, d)
     assert (np.asarray(gid_x) == gid_c).mean() > 0.99
     agree = np.asarray(gid_x) == gid_c
@@ -50,14 +57,13 @@ def test_camera_parity(both):
 
 @pytest.mark.slow
 def test_motion_parity(both):
-    c, x = both
+    c, x, jx = both
     ctrl = np.array([[0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.3, -0.2, 0.2]])
     s = c.init()
-    d = x.init()
-    step = jax.jit(lambda m, dd, u: x.physics.step(m, dd, u, x.nsub))
+    d = jx.d0
     for _ in range(50):  # 1 s at 50 Hz
         s = c.physics.step(s, ctrl, c.nsub)
-        d = step(x.physics.model, d, jnp.asarray(ctrl, jnp.float32))
+        d = jx.step(x.physics.model, d, jnp.asarray(ctrl, jnp.float32))
     qc, qx = c.physics.qpos(s), np.asarray(d.qpos)
     moved = np.abs(qc - c.qpos0).max()
     assert moved > 0.2
@@ -92,10 +98,10 @@ def test_c_engine_blow_up_is_reported_not_hidden():
 
 def test_a_diverged_state_is_not_sane_though_finite(both):
     from envs_mjx.physics import MAX_SPEED, sane
-    _, x = both
-    d = x.init()
+    _, x, jx = both
+    d = jx.d0
     d = d.replace(qvel=d.qvel.at[1].set(1e5))  # finite but absurd: MJX steps it without a NaN
-    d = jax.jit(lambda m, dd, u: x.physics.step(m, dd, u, x.nsub))(x.physics.model, d, jnp.zeros((3, x.model.nu)))
+    d = jx.step(x.physics.model, d, jnp.zeros((3, x.model.nu), jnp.float32))
     assert bool(jnp.isfinite(d.qpos).all()) and bool(jnp.isfinite(d.qvel).all())
     np.testing.assert_array_equal(np.asarray(sane(d.qpos, d.qvel, jnp)), [True, False, True])
     q, v = np.zeros((3, 2)), np.array([[0.5, -2.0], [MAX_SPEED * 2, 0.0], [np.nan, 0.0]])
