@@ -66,7 +66,7 @@ def _dot_precisions(lowered) -> list[str]:
 @pytest.mark.slow
 def test_mjx_physics_is_traced_with_full_float32_dots():
     """On an H100 float32 dots default to TF32, which blew up Go2 states in training; every
-    dot of the physics (step, forward, camera) and of the Go2 training env asks for HIGHEST."""
+    dot of the physics (step, forward, camera) and of the Go2 training env (reset, step) asks for HIGHEST."""
     import jax
     import jax.numpy as jnp
 
@@ -86,6 +86,7 @@ def test_mjx_physics_is_traced_with_full_float32_dots():
         "step": jax.jit(phys.step, static_argnums=3).lower(phys.model, data, ctrl, 2),
         "cast": jax.jit(phys.cast).lower(phys.model, data),
         "go2 training step": jax.jit(env.step).lower(state, jnp.zeros(env.action_size)),
+        "go2 training reset": jax.jit(env.reset).lower(jax.random.PRNGKey(0)),
     }
     for name, low in lowered.items():
         prec = _dot_precisions(low)

@@ -149,8 +149,10 @@ def _tf32(x):
 @pytest.mark.slow
 def test_go2_physics_survives_gpu_matmul_rounding_because_it_asks_for_full_float32(monkeypatch):
     """Emulates the GPU's default float32 dot on the CPU (inputs rounded to TF32 unless a dot asks
-    for more): with the physics traced at the platform's default precision, randomised Go2
-    environments under random actions blow up at once; traced in full float32, none does."""
+    for more): with the physics step traced at the platform's default precision, randomised Go2
+    environments under random actions blow up at once; traced in full float32, none does. Both
+    start from one reset, traced in full float32 (that every dot of the env's reset asks for it is
+    test_jax_setup's HLO check), so each precision compiles only its step."""
     from jax._src.lax import lax as lax_impl
 
     from envs_mjx import jax_setup
@@ -165,20 +167,20 @@ def test_go2_physics_survives_gpu_matmul_rounding_because_it_asks_for_full_float
     B, steps = 256, 3
     keys = jax.random.split(jax.random.PRNGKey(0), B)
     actions = jnp.tanh(jax.random.normal(jax.random.PRNGKey(1), (steps, B, 12)))
+    env = J.Go2Joystick(J.JoystickConfig(sim_dt=0.004))
+    sys_b, axes = J.randomize(env.sys, keys, tuple(int(g) for g in env.c.foot_geoms))
+
+    def with_sys(fn):  # as brax's domain-randomisation wrapper runs an env: its sys vmapped
+        def run(s, *a):
+            env.sys = s
+            return fn(*a)
+        return run
+    start = jax.jit(jax.vmap(with_sys(env.reset), in_axes=(axes, 0)))(sys_b, keys)
     blown = {}
     for precision in ("default", "highest"):
         monkeypatch.setattr(jax_setup, "PHYSICS_MATMUL_PRECISION", precision)
-        env = J.Go2Joystick(J.JoystickConfig(sim_dt=0.004))
-        sys_b, axes = J.randomize(env.sys, keys, tuple(int(g) for g in env.c.foot_geoms))
-
-        def with_sys(fn):  # as brax's domain-randomisation wrapper runs an env: its sys vmapped
-            def run(s, *a):
-                env.sys = s
-                return fn(*a)
-            return run
-        reset = jax.jit(jax.vmap(with_sys(env.reset), in_axes=(axes, 0)))
         step = jax.jit(jax.vmap(with_sys(env.step), in_axes=(axes, 0, 0)))
-        s, bad = reset(sys_b, keys), np.zeros(B, bool)
+        s, bad = start, np.zeros(B, bool)
         for t in range(steps):
             s = step(sys_b, s, actions[t])
             d = s.pipeline_state

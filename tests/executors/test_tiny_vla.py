@@ -34,6 +34,14 @@ def test_head_imitates_the_scripted_actions_on_new_demonstrations():
 @pytest.mark.slow
 def test_training_entry_point_writes_a_loadable_checkpoint(tmp_path, monkeypatch):
     monkeypatch.setattr(train, "DEMO_SEEDS", {"arena-lh-l1": 12027})
+    rounds = []  # what each collection returned, the DAgger round's included (not collected again)
+    collect = train.collect
+
+    def recording(*a, **k):
+        got = collect(*a, **k)
+        rounds.append((k.get("learner"), got))
+        return got
+    monkeypatch.setattr(train, "collect", recording)
     out = tmp_path / "run"
     assert train.main(["--out", str(out), "--instances", "1", "--demo-steps", "40", "--steps", "20",
                        "--hidden", "16", "--dagger", "1", "--no-bar"]) == 0
@@ -42,8 +50,8 @@ def test_training_entry_point_writes_a_loadable_checkpoint(tmp_path, monkeypatch
     assert meta["hidden"] == [16] and meta["demonstrations"]["instances"] == 1
     assert [r["round"] for r in meta["dagger_rounds"]] == [0, 1] and meta["dagger_rounds"][1]["pairs"] > 0
     # a DAgger round: the head drives, the scripted skills label; the labels are not the head's own
-    x, y, _, _ = train.collect(suite.generate("arena-lh-l1", seed=12027)["instances"][:1], 40, show_bar=False,
-                               learner=(ex.params, (16,)))
+    assert [learner is None for learner, _ in rounds] == [True, False] and rounds[1][0][1] == (16,)
+    x, y, _, _ = rounds[1][1]
     assert len(x) > 0 and not np.allclose(np.asarray(ex.motor(jnp.asarray(x), None)), y, atol=1e-3)
     feats = jnp.zeros((3, meta["features"]))
     assert ex.motor(feats, None).shape == (3, 7)
