@@ -168,7 +168,7 @@ def plot_curve(curve: list[dict], path: Path, title: str = "") -> bool:
 
 def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s: float | None = None,
           show_bar: bool = True, checkpoints: str = "orbax", backend: str = "mjx",
-          jax_cache: str | None = None) -> dict:
+          jax_cache: str | None = None, cpu_models: int = 256) -> dict:
     t0 = time.time()
     from executors.locomotion import brax_compat  # before brax.training
     if checkpoints == "none":
@@ -202,7 +202,8 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
         randomization = functools.partial(randomize, foot_geoms=tuple(int(g) for g in env.c.foot_geoms))
     elif backend == "mujoco":
         from envs_mjx.go2.joystick_cpu import Go2JoystickCPU
-        env, randomization = Go2JoystickCPU(env_cfg, seed=ppo_cfg.seed), None  # randomised on the host
+        env = Go2JoystickCPU(env_cfg, n_models=cpu_models, seed=ppo_cfg.seed)
+        randomization = None  # randomised on the host
     else:
         raise ValueError(f"unknown physics backend {backend!r}; known: mjx, mujoco")
     c = env.c
@@ -269,6 +270,7 @@ def train(ppo_cfg: PPOConfig, env_cfg, out: Path, resume: bool = False, budget_s
     info = {
         **{k: meta_base[k] for k in ("env", "ppo", "device", "physics")},
         "jax": jax.__version__, "jax_cache": jax_cache or None,
+        "cpu_models": cpu_models if backend == "mujoco" else None,
         "checkpoints": checkpoints, "checkpoint_error": ckpt_errors[0] if ckpt_errors else None,
         "stopped_early_by_time_budget": stopped_early, "time_budget_s": budget_s,
         "env_steps_this_run": steps_this_run, "total_env_steps": offset + steps_this_run,
@@ -324,6 +326,8 @@ def main(argv=None) -> int:
                     "JoystickConfig's 0.5; at 0.3 no forward gait was learned)")
     ap.add_argument("--unroll-length", type=int)
     ap.add_argument("--learning-rate", type=float)
+    ap.add_argument("--cpu-models", type=int, default=None,
+                    help="--backend mujoco: randomised models the environments draw from (default 256; --smoke 16)")
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
                     help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
     ap.add_argument("--no-bar", action="store_true")
@@ -350,7 +354,8 @@ def main(argv=None) -> int:
     if args.action_scale is not None:
         env_cfg = replace(env_cfg, action_scale=args.action_scale)
     train(ppo_cfg, env_cfg, args.out, resume=args.resume, budget_s=args.time_budget_s, show_bar=not args.no_bar,
-          checkpoints=args.checkpoints, backend=args.backend, jax_cache=args.jax_cache)
+          checkpoints=args.checkpoints, backend=args.backend, jax_cache=args.jax_cache,
+          cpu_models=args.cpu_models or (16 if args.smoke else 256))
     return 0
 
 

@@ -106,7 +106,8 @@ def test_c_engine_env_tracks_the_mjx_env_and_randomises_on_the_host():
 
     from envs_mjx.go2.joystick_cpu import Go2JoystickCPU
     cfg = J.JoystickConfig(sim_dt=0.004)
-    mjx_env, c_env = J.Go2Joystick(cfg), Go2JoystickCPU(cfg, n_models=8, nthread=1)
+    # 4 models: the draws of the brax test above (4 environments), compiled once for both
+    mjx_env, c_env = J.Go2Joystick(cfg), Go2JoystickCPU(cfg, n_models=4, nthread=1)
     # Same start, same actions, model 0 (not randomised): the two engines' contact solvers agree to
     # a few centimetres over half a second of stepping.
     key = jax.random.PRNGKey(3)

@@ -149,6 +149,7 @@ def test_resume_on_the_c_engine_goes_on_from_the_newest_checkpoint(mjx_run, tmp_
     info = json.loads((out / "train_info.json").read_text())
     assert info["resumed_from"].endswith("000000000320") and info["total_env_steps"] == 320 + 160
     assert info["physics"] == "mujoco" and info["device"].endswith("(C engine)") and info["checkpoints"] == "orbax"
+    assert info["cpu_models"] == 16  # --smoke's
     assert (out / "checkpoints" / "run1").is_dir()
     assert _loads_and_acts(out / "params.msgpack").meta["env_steps"] == 320 + 160
 
