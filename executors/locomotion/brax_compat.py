@@ -95,7 +95,7 @@ class _NoEvaluator:
 def without_evaluator():
     """brax 0.14.2's PPO builds its ``Evaluator`` even with ``run_evals=False``, and the
     evaluator's constructor compiles a reset of ``num_eval_envs`` (128) randomised environments
-    that is then never run: 15-35 s of MJX compile on the 2-core CPU, a third of a smoke run's.
+    that is then never run: 26 of a smoke run's 87 CPU seconds on the 2-core host, all MJX compile.
     For a training run that does not evaluate, a stub stands in while it lasts."""
     from brax.training import acting
     real = acting.Evaluator
