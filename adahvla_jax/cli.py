@@ -16,6 +16,8 @@ import os
 import sys
 from pathlib import Path
 
+from envs_mjx.jax_setup import add_cache_option  # noqa: F401 - adapt.cli's too
+
 
 def positive_int(text: str) -> int:
     try:
@@ -119,13 +121,6 @@ def add_reasoner_options(ap) -> None:
                          "ignored by the other reasoners")
     ap.add_argument("--reasoner-skill", type=float, default=0.8,
                     help="perceiving only: its perceptual skill (0..1; 1: no misjudged views)")
-
-
-def add_cache_option(ap) -> None:
-    from envs_mjx.jax_setup import default_cache_dir
-    ap.add_argument("--jax-cache", default=default_cache_dir(), metavar="DIR",
-                    help="JAX's persistent compilation cache: a repeated run loads its compiled segments "
-                         "(default %(default)s; '' turns it off)")
 
 
 def config_from_args(args, process: int = 0, processes: int = 1):
