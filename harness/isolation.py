@@ -87,10 +87,12 @@ def _plan() -> tuple[list[str], list[str]]:
     exe = worker_python()
     if not any(exe.startswith(b + os.sep) for b, _ in binds):
         binds.append((exe, exe))
-    for key in ("purelib", "platlib"):  # the interpreter's own site-packages: jax, openai, ...
-        p = os.path.realpath(sysconfig.get_paths()[key])
-        if any(p.startswith(b + os.sep) for b, _ in binds) and os.path.isdir(p) and p not in hide:
-            hide.append(p)
+    base = sysconfig.get_paths(vars={"base": sys.base_prefix, "platbase": sys.base_exec_prefix})
+    for paths in (sysconfig.get_paths(), base):  # site-packages (jax, openai, ...): a venv's and its base's
+        for key in ("purelib", "platlib"):
+            p = os.path.realpath(paths[key])
+            if any(p.startswith(b + os.sep) for b, _ in binds) and os.path.isdir(p) and p not in hide:
+                hide.append(p)
     binds += _packages()
     argv, dirs = [], set()
     for _, dst in binds:  # bwrap creates missing parents 0700: unreadable to the worker's uid

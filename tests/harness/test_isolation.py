@@ -567,3 +567,20 @@ def test_sandbox_info_names_what_it_runs_under():
     assert info["mode"] == "bwrap" and os.path.exists(info["bwrap"])
     assert {"pid", "net", "ipc", "uts", "mount"} <= set(info["namespaces"]) and isinstance(info["seccomp"], bool)
     assert signal.SIGXCPU  # the CPU limit's signal exists on this platform
+
+
+def test_a_venv_hides_its_base_interpreters_site_packages_too(tmp_path):
+    """Run from a virtual environment, the sandbox hides the venv's site-packages and the base
+    interpreter's (bound with the rest of its prefix), so a worker lists neither."""
+    import subprocess
+    import sys
+    import sysconfig
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(tmp_path / "v")],
+                   check=True, timeout=120)
+    code = "import json; from harness.isolation import _plan; print(json.dumps(_plan()[1]))"
+    out = subprocess.run([str(tmp_path / "v" / "bin" / "python"), "-c", code], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr[-2000:]
+    hidden = json.loads(out.stdout)
+    base_site = os.path.realpath(sysconfig.get_paths(vars={"base": sys.base_prefix})["purelib"])
+    assert base_site in hidden, (base_site, hidden)
