@@ -54,9 +54,10 @@ class RolloutConfig:
     # calls one harness worker runs at once (its instances' decisions at a boundary overlap their
     # reasoner round trips); each call's state and answers are its own, so the results don't change
     harness_concurrency: int = 8
-    # C engine: a batch split over this many local processes (0: one per core; 1: one process);
-    # the results are the same either way (adahvla_jax.local_pool)
-    local_processes: int = 0
+    # C engine: a batch split over this many local processes (1: one process, the default; 0: one
+    # per core). Exact on navigation; on the table top a few rollouts come out a few ULPs apart
+    # (adahvla_jax.local_pool), so it is opt-in
+    local_processes: int = 1
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 

@@ -4,11 +4,13 @@ On the C engine a batch's physics and camera rays run over threads, but each exe
 call, the per-step Python around the engine and the harness round trips run on one core. So a
 large batch is split into shares, one per process: the calling process rolls out the first share,
 spawned worker processes (started once, reused by every later batch) the others, each with its
-own harness workers and one engine thread per core it stands for. A rollout depends only on its
-own item (seed, instance, repeat, harness): the C engine batch is padded to a multiple of 64 in
-every share (engine.padding) so each instance's arithmetic is that of the unsplit batch, and the
-outcomes come back in the items' order, so the results are those of one process, bit for bit
-(tests/adahvla_jax/test_local_pool.py).
+own harness workers and one engine thread per core it stands for. Each share is padded to a
+multiple of 64 (engine.padding) and the outcomes come back in the items' order. On navigation the
+results are those of one process, instance by instance (checked on the navila-lh test split, and
+on the fake world by tests/adahvla_jax/test_local_pool.py); on the table top 8 of 120 test
+rollouts came out a few ULPs apart (the same successes), which is why the split is opt-in
+(``--local-processes``, default 1). Where that comes from is not settled; a candidate is the C
+engine's solver warm start, which an MjData carries from one instance to the next it steps.
 
 Not split: MJX batches (one device program), batches under two shares of MIN_SHARE items, and
 batches whose reasoner logs LLM calls (a remote endpoint's client stays in one process).

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import hashlib
 import math
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -124,17 +126,29 @@ class Perceiver:
     codes = (0, 0)
     min_pixels = 2  # fewer and nothing is seen
 
+    CACHE_FRAMES = 4096  # frames whose blobs are kept: a frame is judged again at later boundaries
+
     def __init__(self, skill: float = 0.8, seed: int = 0):
         self.skill = check_skill(skill)
         self.seed = seed
-        self._cache: dict = {}  # blobs per frame, for one call
+        self._fresh_cache()
+
+    def _fresh_cache(self) -> None:
+        self._cache: OrderedDict = OrderedDict()  # (ids of seg, depth) -> (seg, depth, blobs), oldest first
+        self._lock = threading.Lock()  # the engine serves several asks at once
+
+    def __getstate__(self) -> dict:  # what travels to a local process: no cache, no lock
+        return {k: v for k, v in self.__dict__.items() if k not in ("_cache", "_lock")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._fresh_cache()
 
     def answer(self, kind: str, payload: dict, frames: list, key: str, truth: dict | None = None) -> dict:
         if kind == "plan":
             return self.planner._plan(payload["instruction"])
         if not frames:
             raise ValueError(f"{kind} needs at least one frame (payload 'frames': [R_i, ...])")
-        self._cache = {}
         if kind == "goal_status":
             return self._goal_status(payload["goal"], frames)
         if kind == "task_status":
@@ -142,12 +156,22 @@ class Perceiver:
         raise ValueError(f"unknown reasoner query {kind!r}")
 
     def _blobs(self, frame) -> dict:
-        """The frame's blobs by semantic code, found once per frame and call."""
-        k = id(frame)
-        if k not in self._cache:
-            found = blobs(frame.segmentation, frame.depth, *self.codes)
-            self._cache[k] = (frame, {c: b for c, b in found.items() if b.pixels >= self.min_pixels})
-        return self._cache[k][1]
+        """The frame's blobs by semantic code, found once per frame: each call gets its own copies
+        of the views but the same arrays, and blobs are a function of the arrays alone (the entry
+        holds them, so their ids are not reused while cached)."""
+        k = (id(frame.segmentation), id(frame.depth))
+        with self._lock:
+            hit = self._cache.get(k)
+            if hit is not None:
+                self._cache.move_to_end(k)
+                return hit[2]
+        found = blobs(frame.segmentation, frame.depth, *self.codes)
+        mine = {c: b for c, b in found.items() if b.pixels >= self.min_pixels}
+        with self._lock:
+            self._cache[k] = (frame.segmentation, frame.depth, mine)
+            while len(self._cache) > self.CACHE_FRAMES:
+                self._cache.popitem(last=False)
+        return mine
 
     def detect(self, frame, code: int) -> Blob | None:
         """The blob this frame's viewer takes for the target: the target's own, a look-alike's, or
