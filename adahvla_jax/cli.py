@@ -105,10 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def add_processes_option(ap) -> None:
-    ap.add_argument("--local-processes", type=int, default=1, metavar="N",
-                    help="C engine: split each large batch over N processes of this machine (0: one per core, "
-                         "at most 8; default 1: one process). Navigation rollouts come out the same either way; "
-                         "on the table top a few differ in the last digits (docs/results.md)")
+    ap.add_argument("--local-processes", type=int, default=0, metavar="N",
+                    help="C engine: split each large batch over N processes of this machine (1: one process; "
+                         "default 0: one per core, at most 8, in a world whose rollouts come out the same split "
+                         "(navigation), else one; the table top's differ in the last digits when split)")
 
 
 def add_reasoner_options(ap) -> None:

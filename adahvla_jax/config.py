@@ -54,10 +54,10 @@ class RolloutConfig:
     # calls one harness worker runs at once (its instances' decisions at a boundary overlap their
     # reasoner round trips); each call's state and answers are its own, so the results don't change
     harness_concurrency: int = 8
-    # C engine: a batch split over this many local processes (1: one process, the default; 0: one
-    # per core). Exact on navigation; on the table top a few rollouts come out a few ULPs apart
-    # (adahvla_jax.local_pool), so it is opt-in
-    local_processes: int = 1
+    # C engine: a batch split over this many local processes (1: one process; 0, the default: one
+    # per core where the world's rollouts are known to come out the same split, World.split_exact,
+    # else one; adahvla_jax.local_pool)
+    local_processes: int = 0
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
 
 

@@ -8,9 +8,10 @@ own harness workers and one engine thread per core it stands for. Each share is 
 multiple of 64 (engine.padding) and the outcomes come back in the items' order. On navigation the
 results are those of one process, instance by instance (checked on the navila-lh test split, and
 on the fake world by tests/adahvla_jax/test_local_pool.py); on the table top 8 of 120 test
-rollouts came out a few ULPs apart (the same successes), which is why the split is opt-in
-(``--local-processes``, default 1). Where that comes from is not settled; a candidate is the C
-engine's solver warm start, which an MjData carries from one instance to the next it steps.
+rollouts came out a few ULPs apart (the same successes). So by default (``--local-processes 0``)
+only a world that declares ``split_exact`` (navigation) is split; ``--local-processes N`` forces it.
+Where the table top's differences come from is not settled; a candidate is the C engine's solver
+warm start, which an MjData carries from one instance to the next it steps.
 
 Not split: MJX batches (one device program), batches under two shares of MIN_SHARE items, and
 batches whose reasoner logs LLM calls (a remote endpoint's client stays in one process).

@@ -199,7 +199,7 @@ def perceiving(cfg, seed, api_key):
 
 WORLD = World(
     name="fake", suites={"fake-lh": "tests.fake_world:load"}, program="tests.fake_world:FakeProgram",
-    default_executor="fake-vla", executors={"fake-vla": "tests.fake_world:FakeVLA"},
+    default_executor="fake-vla", split_exact=True, executors={"fake-vla": "tests.fake_world:FakeVLA"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
     reasoners={"oracle": "tests.fake_world:reasoner", "perceiving": "tests.fake_world:perceiving",
                "openai": "adahvla_jax.worlds.navigation.spec:openai"},

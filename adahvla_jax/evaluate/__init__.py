@@ -80,7 +80,8 @@ class Run:
         t0, timing = time.perf_counter(), {}
         from adahvla_jax.local_pool import run_split, shares
         remote = any(hasattr(r, "call_log") for r in [self.reasoner, *reasoners.values()])  # an LLM client
-        split = shares(cfg.env.backend, len(items), cfg.rollout.local_processes, offline=not remote)
+        want = cfg.rollout.local_processes or (0 if self.world.split_exact else 1)
+        split = shares(cfg.env.backend, len(items), want, offline=not remote)
         with bar(total, f"{label} x {len(items)}", "boundary", show_progress) as b:
             progress = lambda R, n_active: b.update(1, active=n_active)  # noqa: E731
             if split > 1:

@@ -47,6 +47,7 @@ class World:
     compare_plot: str = ""  # "module:attr" (out folder, suite, instance ids, {label: run folder}) -> None
     prompts: str = ""  # folder of the reasoner prompts for this world (real VLM backends)
     policy_io: str = ""  # "module:attr" of the executors.base.PolicyIO a v2 policy gets here ("": none)
+    split_exact: bool = False  # C engine: rollouts come out the same in a batch split over processes
     default_reasoner: str = "perceiving"  # the reasoner a run gets when it names none (a key of reasoners)
 
     def metric_keys(self) -> tuple:

@@ -50,3 +50,16 @@ def test_a_dead_local_process_loses_nothing(tmp_path, monkeypatch, capfd):
 def _die(blob):
     import os
     os._exit(9)
+
+
+def test_by_default_only_a_world_whose_rollouts_split_exactly_is_split(tmp_path):
+    from adahvla_jax.worlds import get_world, register_world
+    n = 2 * len(load_suite("fake-lh")["splits"]["test"])
+    assert evaluate(FAKE, None, show_progress=False)["local_processes"] == shares("mujoco", n, 0, True)  # one per core
+    register_world(replace(get_world("fake"), split_exact=False))
+    try:
+        assert evaluate(FAKE, None, show_progress=False)["local_processes"] == 1
+        forced = replace(FAKE, rollout=replace(FAKE.rollout, local_processes=2))
+        assert evaluate(forced, None, show_progress=False)["local_processes"] == 2
+    finally:
+        register_world(replace(get_world("fake"), split_exact=True))

@@ -42,6 +42,7 @@ WORLD = World(
     suites={"navila-lh": "envs_mjx.go2.suite:load"},
     program="adahvla_jax.worlds.navigation.program:NavWorld",
     default_executor="navila-procedural",
+    split_exact=True,  # checked on the base body: the navila-lh test split and a whole adapt run
     executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
     reasoners={"perceiving": f"{__name__}:perceiving", "oracle": f"{__name__}:oracle",
