@@ -5,8 +5,9 @@ It reads the supplied frames (segmentation, depth of the agent-view camera), the
 the harness received with each (end effector xyz and finger gap) and the payload; never the
 instance record, its stages or the true state (``privileged = False``).
 
-What a goal asks is read from its own instruction text ("put the apple in the bowl" -> the apple
-in the bowl), as any reader would take it, never from the instance's stage predicates. Each is judged from what the latest frame shows:
+What a goal asks is read from the words of the goal the harness sends ("put the apple in the
+bowl" -> the apple in the bowl), as any reader would take them; the reasoner has no other
+description of the task. Each is judged from what the latest frame shows:
 
 - an object's position is its blob's pixels back-projected through the camera (depth along each
   pixel's ray, the camera's fixed pose and field of view), read with noise that grows with range
