@@ -2,6 +2,7 @@
 
     python -m executors.vla.train --out runs/tiny_vla            # collect, train, write the checkpoint
     python -m executors.vla.train --ship runs/tiny_vla            # copy a run's checkpoint into the package
+    python -m executors.vla.train --world nav|arm ...             # the pixel VLAs: executors.vla.pixel_train
 
 Demonstrations: arena-procedural at the "high" level with every limit switched off (all clauses,
 no missed grasps, exact placement) runs whole instructions on the C engine, on instances drawn by
@@ -166,6 +167,10 @@ def ship(run: Path) -> Path:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if any(a == "--world" or a.startswith("--world=") for a in argv):  # the pixel VLAs
+        from executors.vla import pixel_train
+        return pixel_train.main(argv)
     ap = argparse.ArgumentParser(prog="python -m executors.vla.train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("runs/tiny_vla"))

@@ -43,7 +43,8 @@ WORLD = World(
     program="adahvla_jax.worlds.navigation.program:NavWorld",
     default_executor="navila-procedural",
     split_exact=True,  # checked on the base body: the navila-lh test split and a whole adapt run
-    executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural"},
+    executors={"navila-procedural": "executors.navila_procedural:NavilaProcedural",
+               "navila-tiny-pixels": "executors.vla.pixels:navila"},
     harnesses={"initial": REVISIONS / "initial_nav.py", "single-vla": REVISIONS / "single_vla.py"},
     reasoners={"perceiving": f"{__name__}:perceiving", "oracle": f"{__name__}:oracle",
                "openai": f"{__name__}:openai"},
