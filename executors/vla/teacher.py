@@ -75,12 +75,12 @@ class Teacher:
         F = self.frames_per_segment
         labels = (jnp.zeros((batch, self.config.calls), jnp.int32) if io.discrete else
                   jnp.zeros((batch, self.config.calls, io.action_dim), jnp.float32))
-        z = jnp.zeros((batch,), bool)
+        z = lambda: jnp.zeros((batch,), bool)  # noqa: E731 - distinct buffers: the MJX segment donates its state
         return TeacherState(self.expert.init(batch, seed), self.student.init(batch, seed), jnp.ones((batch,), bool),
                             jnp.zeros((), jnp.int32),
                             {c: jnp.zeros((batch, F, v.height, v.width, 3), jnp.uint8) for c in v.cameras},
                             jnp.zeros((batch, F, io.state_dim), jnp.float32),
-                            jnp.zeros((batch, len(self.student.encode("")["tokens"])), jnp.int32), labels, z, z, z)
+                            jnp.zeros((batch, len(self.student.encode("")["tokens"])), jnp.int32), labels, z(), z(), z())
 
     def act(self, s: TeacherState, frames: Frames, query: dict, context: Context, tick=0):
         q_expert = {k.removeprefix("expert/"): v for k, v in query.items() if k.startswith("expert/")}
