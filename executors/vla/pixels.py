@@ -94,7 +94,7 @@ class PixelVLA(nn.Module):
     def __call__(self, images: list, state, prompt):
         mask = prompt > 0
         t = nn.Embed(VOCAB, 64)(prompt) + self.param("positions", nn.initializers.normal(0.02), (TOKENS, 64))
-        t = t + nn.SelfAttention(num_heads=4, qkv_features=64)(nn.LayerNorm()(t), mask=mask[:, None, None, :])
+        t = t + nn.MultiHeadDotProductAttention(num_heads=4, qkv_features=64)(nn.LayerNorm()(t), mask=mask[:, None, None, :])
         text = nn.relu(nn.Dense(128)((t * mask[..., None]).sum(1) / jnp.maximum(mask.sum(1, keepdims=True), 1)))
         seen = []
         for k, im in enumerate(images):
