@@ -311,6 +311,7 @@ def main(argv=None) -> int:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--shift", type=int, default=3, help="pixels of random image shift while training (0: none)")
     ap.add_argument("--size", type=int, default=0, help="camera width = height (0: the shipped spec's)")
+    ap.add_argument("--channels", type=int, default=0, help="first convolution's channels (0: the spec's 32)")
     ap.add_argument("--workers", type=int, default=0, help="processes drawing instances (0: one per core)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--no-bar", action="store_true")
@@ -329,8 +330,10 @@ def main(argv=None) -> int:
     from adahvla_jax.config import EnvConfig
     from adahvla_jax.worlds import get_world, with_camera
     from executors.vla import pixels
-    if args.size:
-        pixels.SPECS[world] = replace(pixels.SPECS[world], size=(args.size, args.size))
+    if args.size or args.channels:
+        spec = pixels.SPECS[world]
+        pixels.SPECS[world] = replace(spec, size=(args.size,) * 2 if args.size else spec.size,
+                                      channels=args.channels or spec.channels)
     out = args.out or Path(f"runs/pixels_{args.world}")
     t0 = time.perf_counter()
     w = get_world(world)
@@ -365,7 +368,8 @@ def main(argv=None) -> int:
         print(json.dumps({k: rounds[-1][k] for k in ("round", "samples_total", "success", "rollout_s", "fit_s",
                                                      "final")}), flush=True)
         meta = {"model": "PixelVLA", "spec": {"size": list(policy.spec.size), "horizon": policy.spec.horizon,
-                                              "action_dim": policy.spec.action_dim, "cameras": list(policy.spec.cameras)},
+                                              "action_dim": policy.spec.action_dim, "cameras": list(policy.spec.cameras),
+                                              "channels": policy.spec.channels},
                 "demonstrations": {"instances": B, "generator_seeds": suite["seeds"],
                                    "val_instances": int(len(val_groups)), "reasoner": "oracle, error 0",
                                    "harnesses": f"initial; single-vla on every {SINGLE_SHARE}th instance",

@@ -59,6 +59,7 @@ class Spec:
     action_dim: int  # D
     replan_every: int
     checkpoint: str  # folder under params/
+    channels: int = 32  # of the first convolution (the others: 2x, 2x, 4x)
 
     @property
     def discrete(self) -> bool:
@@ -124,7 +125,7 @@ class PixelPolicy:
         self.spec, self.meta = spec, meta or {}
         self.name = spec.name if not self.meta.get("digest") else f"{spec.name}@{self.meta['digest'][:12]}"
         self.cameras, self.image_size, self.replan_every = spec.cameras, spec.size, spec.replan_every
-        self.module = PixelVLA(spec.horizon, spec.action_dim)
+        self.module = PixelVLA(spec.horizon, spec.action_dim, spec.channels)
         self.params = self.init_params(seed) if params is None else params
 
     def init_params(self, seed: int = 0):
@@ -169,7 +170,7 @@ def restore(path: Path | str, spec: Spec) -> PixelPolicy:
             (spec.horizon, spec.action_dim, spec.cameras):
         raise ValueError(f"checkpoint {path} was trained for {shapes or 'unknown shapes'}, not {spec.name}'s "
                          f"(horizon {spec.horizon}, action_dim {spec.action_dim}, cameras {list(spec.cameras)})")
-    spec = replace(spec, size=tuple(shapes["size"]))  # the camera size it was trained at
+    spec = replace(spec, size=tuple(shapes["size"]), channels=shapes.get("channels", spec.channels))  # as trained
     params = ocp.StandardCheckpointer().restore(path / "checkpoint")
     meta = {**meta, "path": str(path), "digest": checkpoint_digest(path / "checkpoint")}
     return PixelPolicy(spec, jax.tree_util.tree_map(jnp.asarray, params), meta)
