@@ -4,6 +4,7 @@
     python -m bench.render --backend mjx --batch 1024 4096 --size 64 128 224 --out $OUT   # a GPU
     python -m bench.render --mujoco-renderer --batch 16 --size 64 224                 # + MuJoCo's GL
     python -m bench.render --pictures docs/img                                        # 320x240 PNGs
+    python -m bench.render --rollout --backend mjx --batch 4096 --size 224 --out $OUT    # whole segments
 
 Per world (``nav``: navila-lh instances, the Go2 head camera on the ``base`` body; ``arm``:
 arena-lh-l1 instances, the Panda's agent view and wrist) and batch size, first the physics-only
@@ -18,6 +19,14 @@ same with a frame every executor tick (the Go2's 0.5 s: 25 control steps).
 ``--mujoco-renderer`` adds MuJoCo's own OpenGL renderer (``mujoco.Renderer``; MUJOCO_GL=egl
 unless set, which on a host without a GPU is Mesa's software rasteriser), one instance after
 the other, with its default scene (meshes, shadows) and with shadows off.
+
+``--rollout`` times the worlds' real segments instead (adahvla_jax.worlds: executor, locomotion or
+IK, physics, the low-resolution ray-cast): once with the stand-in executor (``navila-procedural``,
+``arena-procedural-high``: no rendered frames) and once per size with a pixel policy (the
+``navila-tiny-pixels`` / ``arena-tiny-pixels`` network at that size, untrained weights: the same
+arithmetic) that gets a lit RGB frame of each of its cameras every executor tick; env-steps/s
+(physics steps x batch / s) of each against the same batch's physics-only ceiling
+(``rollout_<device>_<backend>.json``).
 
 Results are one JSON per backend and device (``device_info()``, the host's load from other
 processes while measuring: ``HostLoad``), written after every measurement.
@@ -121,6 +130,80 @@ def render_rate(env, field_names, cam_fn, size: int, repeats: int, config=None) 
     return {"images_per_s": env.batch / dt, "first_s": first, "tile": r.tile, "geoms": len(r.scene.geom)}
 
 
+def rollout_rate(world: str, backend: str, batch: int, executor, repeats: int, segments: int = 2) -> dict:
+    """Env-steps/s (physics steps x batch / s) of the world's real segment with this executor."""
+    import jax
+
+    from adahvla_jax.config import EnvConfig
+    from adahvla_jax.engine import make_world
+    from adahvla_jax.worlds import get_world, load_suite, with_camera
+    from executors.base import Context
+    suite = load_suite("navila-lh" if world == "nav" else "arena-lh-l1")
+    pool = suite["instances"]
+    insts = [pool[b % len(pool)] for b in range(batch)]
+    env_config = with_camera(EnvConfig(suite=suite["name"], backend=backend), get_world(suite["world"]))
+    w = make_world(suite, env_config, insts, executor)
+    carry = w.init(jax.random.split(jax.random.PRNGKey(0), batch))
+    rows = [executor.encode(i["instruction"]) for i in insts]
+    query = {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+    ctx = Context(refresh=np.zeros(batch, bool), new_query=np.zeros(batch, bool), n_frames=np.full(batch, 4, np.int32))
+    active = np.ones(batch, bool)
+    state = {"carry": carry}
+
+    def go():
+        for _ in range(segments):
+            state["carry"], _, _ = w.run(state["carry"], query, ctx, active)
+    first, dt = _time(go, repeats)
+    if world == "nav":
+        from envs_mjx.go2 import constants as C
+        per_segment = w.env.nsub * w.env.steps_per_tick * C.TICKS_PER_DECISION
+    else:
+        from envs_mjx.panda import constants as C
+        per_segment = w.env.nsub * C.DECISION_STEPS
+    w.close()
+    return {"env_steps_per_s": batch * segments * per_segment / dt, "first_s": first,
+            "physics_steps_per_segment": per_segment}
+
+
+def rollouts(args, backend: str, path: Path, result: dict) -> None:
+    from dataclasses import replace
+
+    from adahvla_jax.worlds import get_world, load
+    from executors.openpi import openpi_executor
+    from executors.vla import pixels
+    for world in args.world:
+        name = "navigation" if world == "nav" else "tabletop"
+        for batch in args.batch:
+            load_ = HostLoad()
+            env, _, ctrl, _ = (_nav if world == "nav" else _arm)(backend, batch)
+            phys = physics_rate(env, ctrl, args.steps, args.repeats)
+            if hasattr(env, "close"):
+                env.close()
+            ceiling = phys["physics_steps_per_s"]
+            if world == "nav":
+                from executors.navila_procedural import NavilaConfig, NavilaProcedural
+                stand_in = NavilaProcedural(NavilaConfig(noise=0.0))
+            else:
+                from executors.arena_procedural import high
+                stand_in = high()
+            run = {"world": world, "batch": batch, "physics": phys, "rollout": []}
+            execs = [("stand-in, no frames", None, stand_in)]
+            for size in args.size:
+                spec = replace(pixels.SPECS[name], size=(size, size))
+                execs.append((f"{spec.name} {size}x{size}", size,
+                              openpi_executor(pixels.PixelPolicy(spec), load(get_world(name).policy_io))))
+            for label, size, ex in execs:
+                r = {"executor": label, "size": size, **rollout_rate(world, backend, batch, ex, args.repeats)}
+                r["ratio_to_physics"] = r["env_steps_per_s"] / ceiling
+                run["rollout"].append(r)
+                print(world, batch, label, {k: round(v, 3) if isinstance(v, float) else v for k, v in r.items()},
+                      flush=True)
+                run["host_load"] = load_.read()
+                path.write_text(json.dumps({**result, "runs": result["runs"] + [run]}, indent=1))
+            result["runs"].append(run)
+            path.write_text(json.dumps(result, indent=1))
+
+
 def mujoco_renderer_rate(env, size: int, repeats: int, shadows: bool) -> dict:
     import mujoco
     m = env.model
@@ -191,6 +274,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--chunk", type=int, default=0, help="instances traced at once (RenderConfig.chunk)")
     ap.add_argument("--mujoco-renderer", action="store_true", help="also time mujoco.Renderer (OpenGL)")
+    ap.add_argument("--rollout", action="store_true", help="time whole segments, stand-in vs pixel policy")
     ap.add_argument("--pictures", type=Path, default=None, help="write the 320x240 PNGs here and stop")
     ap.add_argument("--out", type=Path, default=Path("bench/results"))
     args = ap.parse_args(argv)
@@ -206,9 +290,13 @@ def main(argv=None):
     info = device_info()
     tag = "cpu" if info["platform"] == "cpu" else info["device_kind"].lower().replace(" ", "-")
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / f"render_{tag}_{backend}.json"
+    path = args.out / f"{'rollout' if args.rollout else 'render'}_{tag}_{backend}.json"
     result = {"device": info, "backend": backend, "runs": [],
               "note": "CPU shared with other processes while measuring: see host_load" if info["platform"] == "cpu" else ""}
+    if args.rollout:
+        rollouts(args, backend, path, result)
+        print(path)
+        return
     for world in args.world:
         for batch in args.batch:
             load = HostLoad()
