@@ -47,13 +47,24 @@ SINGLE_SHARE = 4  # every SINGLE_SHARE-th instance runs the Single VLA harness
 
 # ---- instances -------------------------------------------------------------------------------
 
-def _nav_draw(seed: int) -> tuple[list, list]:
+def _nav_draw(seed: int, per_layout: int = 4) -> tuple[list, list]:
+    """Layouts of the adapt and dev splits' families (never the test split's), drawn with this
+    seed, and ``per_layout`` instances in each, as the suite generator makes them."""
     from envs_mjx.go2 import suite
-    s = suite.generate(seed)
-    keep = set(s["splits"]["adapt"]) | set(s["splits"]["dev"])
-    rename = {lay["name"]: f"s{seed}-{lay['name']}" for lay in s["layouts"]}
-    layouts = [{**lay, "name": rename[lay["name"]]} for lay in s["layouts"] if lay["name"].split("-")[-1][0] in "ad"]
-    insts = [{**i, "id": f"s{seed}-{i['id']}", "layout": rename[i["layout"]]} for i in s["instances"] if i["id"] in keep]
+    families = sorted(set(suite.FAMILIES["adapt"]) | set(suite.FAMILIES["dev"]))
+    layouts = [suite.make_layout(f"s{seed}-{f}-{k}", f, seed + 10 * i + k) for i, f in enumerate(families)
+               for k in range(2)]
+    rng, insts, attempts = np.random.default_rng(seed), [], 0
+    count = dict.fromkeys(range(len(layouts)), 0)
+    while len(insts) < per_layout * len(layouts) and attempts < 20_000:
+        k = attempts % len(layouts)  # a layout that rarely gives an instance holds up no other
+        attempts += 1
+        if count[k] >= per_layout:
+            continue
+        inst = suite.make_instance(layouts[k], rng, f"s{seed}-{len(insts):03d}")
+        if inst is not None and all(inst["instruction"] != i["instruction"] for i in insts):
+            insts.append(inst)
+            count[k] += 1
     return layouts, insts
 
 
@@ -69,7 +80,7 @@ def demo_suite(world: str, n: int, workers: int) -> dict:
     """A suite dict of ``n`` demonstration instances (the generator's, with seeds of their own)."""
     from concurrent.futures import ProcessPoolExecutor
     from multiprocessing import get_context
-    per = 25 if world == "navigation" else 130
+    per = 16 if world == "navigation" else 130  # fewer than a draw gives: n is reached
     seeds = [DEMO_SEEDS[world] + 10 * k for k in range(-(-n // per))]
     draw = _nav_draw if world == "navigation" else _arm_draw
     with ProcessPoolExecutor(max(1, min(workers, len(seeds))), mp_context=get_context("spawn")) as pool:
