@@ -88,3 +88,17 @@ def test_teacher_records_what_the_student_sees_and_the_experts_labels():
     # the expert-driven instance reaches its goals; the untrained student's does not move like it
     assert outcomes[0].metrics["success"]
     assert outcomes[1].metrics.get("path_length", 0.0) != outcomes[0].metrics["path_length"]
+
+
+def test_shipped_navila_tiny_pixels_runs_through_the_registry(tmp_path):
+    """The shipped checkpoint by its registry name: real rollouts on the C engine, the digest recorded."""
+    from adahvla_jax.config import EvalConfig, ExecutorConfig, RolloutConfig
+    from adahvla_jax.evaluate import build_run
+    cfg = EvalConfig(env=EnvConfig(suite="navila-lh"), executor=ExecutorConfig(name="navila-tiny-pixels"),
+                     rollout=RolloutConfig(repeats=1, max_decisions=3, local_processes=1), split="dev", limit=2)
+    run = build_run(cfg)
+    assert run.executor.name.startswith("navila-tiny-pixels@") and run.executor.vision.width == 64
+    res = run.score({"initial": get_world("navigation").harnesses["initial"]}, {"initial": tmp_path / "o"})["initial"]
+    assert res["executor"]["spec"] == "navila-tiny-pixels" and len(res["executor"]["digest"]) == 64
+    assert all(o["status"] != "failed" for o in res["per_instance"])
+    assert any(o["metrics"].get("path_length", 0) > 0.2 for o in res["per_instance"])  # it walks
