@@ -100,6 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     add_cache_option(ap)
     add_processes_option(ap)
+    add_evidence_frames_option(ap)
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -109,6 +110,13 @@ def add_processes_option(ap) -> None:
                     help="C engine: split each large batch over N processes of this machine (1: one process; "
                          "default 0: one per core, at most 8, in a world whose rollouts come out the same split "
                          "(navigation), else one; the table top's differ in the last digits when split)")
+
+
+def add_evidence_frames_option(ap) -> None:
+    ap.add_argument("--evidence-frames", choices=("raycast", "rendered"), default="",
+                    help="the evidence files' (and report.html's) frames: the low-resolution ray-cast boundary view, "
+                         "or lit RGB from the renderer at the reasoner's 320x240 (default: rendered where JAX has "
+                         "an accelerator, raycast on a CPU, where a frame costs 0.2-0.4 s)")
 
 
 def add_reasoner_options(ap) -> None:
@@ -138,7 +146,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
                               reasoner_timeout=args.reasoner_timeout, reasoner_retries=args.reasoner_retries),
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions, sandbox=args.sandbox,
-                              local_processes=args.local_processes),
+                              local_processes=args.local_processes, evidence_frames=args.evidence_frames),
         split=args.split, limit=args.limit, process=process, processes=processes)
 
 

@@ -59,6 +59,9 @@ class RolloutConfig:
     # else one; adahvla_jax.local_pool)
     local_processes: int = 0
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
+    # the evidence files' frames: "raycast" (the boundary view) or "rendered" (lit RGB at the reasoner's
+    # 320x240); "" = rendered where JAX has an accelerator, raycast on a CPU (engine.default_evidence_frames)
+    evidence_frames: str = ""
 
 
 @dataclass(frozen=True)

@@ -22,9 +22,20 @@ import numpy as np
 from adahvla_jax.evidence import EvidenceLog
 from executors.base import Context
 from harness.api import ReasonerError, Task
+from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
 from harness.reasoners.base import is_privileged
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
+
+
+EVIDENCE_SIZE = (320, 240)  # rendered evidence frames: envs_mjx.render.REASONER_SIZE, what a real VLM is shown
+EVIDENCE_FRAMES = ("raycast", "rendered")
+
+
+def default_evidence_frames() -> str:
+    """Rendered evidence frames where JAX has an accelerator; the ray-cast on a CPU host, where a
+    320x240 frame costs about 0.2-0.4 s (docs/rendering.md, "Reasoner and evidence frames")."""
+    return "raycast" if jax.default_backend() == "cpu" else "rendered"
 
 
 @dataclass
@@ -61,11 +72,14 @@ class Outcome:
 
 class Reasoners:
     """Parent-side reasoner service: resolves frame references, calls the backend (one for the
-    batch, or one per instance), validates."""
+    batch, or one per instance), validates. A backend that asks for rendered frames (a real VLM:
+    ``frame_size``) gets each referenced frame's rgb drawn by ``render`` ((instance, request id)
+    pairs, size -> rgb list; the world's BoundaryFrames) at that size; the offline stand-ins get
+    the boundary views unchanged."""
 
-    def __init__(self, backend, frames: list, truth: list, keys: list, index: dict):
+    def __init__(self, backend, frames: list, truth: list, keys: list, index: dict, render=None):
         self.backends = backend if isinstance(backend, list) else [backend] * len(keys)
-        self.frames, self.truth, self.keys, self.index = frames, truth, keys, index
+        self.frames, self.truth, self.keys, self.index, self.render = frames, truth, keys, index, render
         self.unavailable = [[0, ""] for _ in keys]  # per instance: failed asks, the last reason
         self._lock = threading.Lock()  # asks are served from a thread pool
 
@@ -80,6 +94,10 @@ class Reasoners:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
         backend = self.backends[b]
+        size = wants_rendered_frames(backend)
+        if size is not None and self.render is not None:
+            rgbs = self.render([(b, v.request_id) for v in views], size)
+            views = [replace(v, rgb=rgb) for v, rgb in zip(views, rgbs)]
         try:
             if is_privileged(backend):  # the oracle: ceilings only
                 reply = backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
@@ -128,8 +146,13 @@ class Batch:
         self.frames: list[dict] = [{} for _ in items]
         backends = [reasoner if it.reasoner is None else it.reasoner for it in items]
         truth = [self.world.truth(b) if is_privileged(backends[b]) else None for b in range(B)]
+        rendered = getattr(self.world, "rendered", None)  # a world without a renderer keeps its ray-cast
+        render = rendered.render if rendered is not None else None
         self.serve = Reasoners(backends, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
-                               {it.key: b for b, it in enumerate(items)})
+                               {it.key: b for b, it in enumerate(items)}, render)
+        # evidence frames: the boundary view (the ray-cast), or lit RGB at the reasoner's size
+        frames = config.evidence_frames or default_evidence_frames()
+        self.evidence_render = render if evidence is not None and frames == "rendered" else None
         n = B + len(self.pads)
         self.active = np.arange(n) < B
         self.declared = np.zeros(B, bool)
@@ -185,6 +208,10 @@ class Batch:
             steps.append((it.key, it.digest, self.state[it.key], self.world.observation(b, views[b])))
         with self.clock("harness (workers, reasoner)"):
             results = self.pool.step(steps, self.serve) if steps else {}
+        shown = {b: views[b].rgb for b in live}  # the evidence's frames
+        if self.evidence_render is not None:
+            with self.clock("evidence"):
+                shown.update(zip(live, self.evidence_render([(b, R) for b in live], EVIDENCE_SIZE)))
         queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
         for b, it in enumerate(self.items):
             text = self.prev_query[b] or ""
@@ -198,7 +225,7 @@ class Batch:
                     h = r.handoff
                     if self.evidence is not None:
                         with self.clock("evidence"):
-                            self.evidence.decision(b, R, t, self.world.pose_record(b), views[b].rgb, h)
+                            self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h)
                     if h["stop"]:
                         self.declared[b] = True
                         self.active[b] = False

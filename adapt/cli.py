@@ -18,7 +18,8 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from adahvla_jax.cli import add_cache_option, add_processes_option, add_reasoner_options, positive_int
+from adahvla_jax.cli import (add_cache_option, add_evidence_frames_option, add_processes_option, add_reasoner_options,
+                             positive_int)
 from adapt.graph import atomic_write
 
 
@@ -70,6 +71,7 @@ def build_parser():
                     help="ablation: observations and explanations in one list")
     add_cache_option(ap)
     add_processes_option(ap)
+    add_evidence_frames_option(ap)
     return ap
 
 
@@ -84,7 +86,8 @@ def _configs(args):
                       executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(
                           reasoner=args.reasoner, reasoner_error=args.reasoner_error, reasoner_skill=args.reasoner_skill,
                           base_url=args.base_url, model=args.model),
-                      rollout=RolloutConfig(seed=args.seed, local_processes=args.local_processes))
+                      rollout=RolloutConfig(seed=args.seed, local_processes=args.local_processes,
+                                            evidence_frames=args.evidence_frames))
     return acfg, ecfg
 
 

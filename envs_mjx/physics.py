@@ -70,6 +70,7 @@ class MjxPhysics:
         inline_lapack()  # batched Cholesky on a small CPU host deadlocks without it
         self.mj_model = model
         self.batch = len(next(iter(fields.values())))
+        self.fields = fields  # host copies ([B, ...]): per-instance C models where one is needed (e.g. rendering)
         base = mjx.put_model(model)
         batched = {k: jnp.asarray(v, dtype=getattr(base, k).dtype) for k, v in fields.items()}
         self.model = base.tree_replace(batched)

@@ -118,8 +118,12 @@ class Run:
 
 def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run:
     """Resolve a config: its world, suite and split, executor and reasoner (errors name the input)."""
+    from adahvla_jax.engine import EVIDENCE_FRAMES, default_evidence_frames
     world = world_of(cfg.env.suite)
-    cfg = replace(cfg, env=with_camera(cfg.env, world),
+    frames = cfg.rollout.evidence_frames or default_evidence_frames()
+    if frames not in EVIDENCE_FRAMES:
+        raise ValueError(f"unknown evidence frames {frames!r}; known: {', '.join(EVIDENCE_FRAMES)}")
+    cfg = replace(cfg, env=with_camera(cfg.env, world), rollout=replace(cfg.rollout, evidence_frames=frames),
                   harness=replace(cfg.harness, reasoner=reasoner_name(cfg.harness.reasoner, world)))
     suite = load_suite(cfg.env.suite)
     if cfg.split not in suite["splits"]:

@@ -13,10 +13,12 @@ import numpy as np
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 
 
-def kinematics(models, state: np.ndarray, body: int, data: mujoco.MjData | None = None, active=None):
+def kinematics(models, state: np.ndarray, body: int, data: mujoco.MjData | None = None, active=None,
+               spec=_STATE):
     """(geom_xpos [B, ngeom, 3], geom_xmat [B, ngeom, 9], xpos [B, 3], xmat [B, 9]) float32 of
-    each instance's model (``CPhysics.models``) at its full-physics state row [B, nstate]; where
-    ``active`` [B] is False, identity poses at the origin (nothing computed)."""
+    each instance's model (``CPhysics.models``) at its full-physics state row [B, nstate] (or the
+    state ``spec`` names, e.g. ``mjSTATE_QPOS`` for qpos rows [B, nq]); where ``active`` [B] is
+    False, identity poses at the origin (nothing computed)."""
     models = list(models)
     b, ng = len(models), models[0].ngeom
     d = data or mujoco.MjData(models[0])
@@ -25,7 +27,7 @@ def kinematics(models, state: np.ndarray, body: int, data: mujoco.MjData | None 
     for i, m in enumerate(models):
         if active is not None and not active[i]:
             continue
-        mujoco.mj_setState(m, d, np.asarray(state[i], np.float64), _STATE)
+        mujoco.mj_setState(m, d, np.asarray(state[i], np.float64), spec)
         mujoco.mj_kinematics(m, d)
         gx[i], gm[i], bx[i], bm[i] = d.geom_xpos, d.geom_xmat, d.xpos[body], d.xmat[body]
     return gx, gm, bx, bm

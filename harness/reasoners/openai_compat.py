@@ -63,13 +63,19 @@ class OpenAIReasoner:
     ``prompt_tokens`` and ``completion_tokens`` (the server's, else estimated), ``requests`` (HTTP
     requests sent, retries included) and ``failures`` (attempts that failed). ``call_log`` is where
     attempts are recorded (a CallLog; the evaluator points it at the run folder).
+
+    ``frame_size`` (width, height; default 320 x 240, envs_mjx.render.REASONER_SIZE) asks the engine
+    for lit RGB frames from the renderer at that size instead of the worlds' low-resolution ray-cast
+    (adahvla_jax.worlds.boundary_frames); None takes the boundary views as they are. Each frame is
+    sent as a JPEG whose longer side is ``image_size`` (default 320: the rendered frame unscaled).
     """
 
     def __init__(self, base_url: str, model: str, api_key: str | None = None, timeout_s: float = 60.0,
-                 retries: int = 2, image_size: int = 256, max_tokens: int = 512,
+                 retries: int = 2, image_size: int = 320, max_tokens: int = 512,
                  prompts: Path | str | None = None, world: str = "navigation", backoff_s: float = 0.25,
                  max_tokens_total: int | None = None, retry_after_cap_s: float = 30.0,
-                 image_tokens: int = 300, call_log: CallLog | None = None, seed: int = 0):
+                 image_tokens: int = 300, call_log: CallLog | None = None, seed: int = 0,
+                 frame_size: tuple[int, int] | None = (320, 240)):
         if image_size < 1:
             raise ValueError(f"need image_size >= 1, got {image_size}")
         folder = Path(prompts) if prompts is not None else prompts_dir(world)
@@ -79,7 +85,7 @@ class OpenAIReasoner:
         # Read eagerly so a missing prompt fails at construction, not mid-rollout in a worker thread.
         self._prompts = {k: (folder / f"{k}.md").read_text(encoding="utf-8") for k in REASONER_KINDS}
         self.world, self.prompts = world, folder
-        self.image_size = image_size
+        self.image_size, self.frame_size = image_size, frame_size
         self.client = ChatClient(base_url, model, api_key, timeout_s=timeout_s, retries=retries,
                                  max_tokens=max_tokens, max_tokens_total=max_tokens_total, backoff_s=backoff_s,
                                  backoff_cap_s=2.0, retry_after_cap_s=retry_after_cap_s,

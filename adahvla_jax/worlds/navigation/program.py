@@ -13,7 +13,8 @@ import math
 import jax
 import numpy as np
 
-from adahvla_jax.worlds.navigation.segment import make_segment
+from adahvla_jax.worlds.boundary_frames import BoundaryFrames
+from adahvla_jax.worlds.navigation.segment import CAMERAS, make_segment
 from envs_mjx.go2 import constants as C
 from envs_mjx.go2.nav_env import BatchConfig, NavBatch
 from envs_mjx.go2.nav_task import episode_metrics, goal_progress
@@ -40,6 +41,7 @@ class NavWorld:
         self.pose = self.start.copy()
         self.paths = [[self.start[b, :2]] for b in range(B)]
         self.feedback = [{"stopped": False, "last_action": "", "actions": []} for _ in range(B)]
+        self.rendered = BoundaryFrames(self.env, CAMERAS["image"])  # lit RGB of any boundary, on demand
 
     def truth(self, b: int) -> dict:
         inst = self.instances[b]
@@ -48,10 +50,13 @@ class NavWorld:
     def init(self, keys):
         carry = self.segment.init(keys)
         self.seg, self.depth, self.gid = (np.asarray(x) for x in jax.device_get(carry[2]))
+        self._qpos = self.env.physics.qpos(carry[0])
         return carry
 
     def views(self, R: int, t: float, live) -> dict:
-        """FrameView per live instance at this boundary (the reasoner's and the harness's frame)."""
+        """FrameView per live instance at this boundary (the reasoner's and the harness's frame);
+        its state is kept for ``rendered``."""
+        self.rendered.keep(R, self._qpos)
         rgb = dict(zip(live, self.env.rgb(self.gid[live], self.depth[live], live)))  # live rows only
         return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b],
                              {"odometry": _odometry(self.start[b], self.pose[b]), "speed": 0.0},
@@ -68,6 +73,7 @@ class NavWorld:
         """One segment; returns (carry, finite [B], per-instance evidence (actions, poses))."""
         carry, bd = self.segment.run(carry, query, ctx, active)
         self.seg, self.depth, self.gid = bd.segmentation, bd.depth, bd.gid
+        self._qpos = self.env.physics.qpos(carry[0])
         self.executor_fault = bd.executor_fault  # the engine's failure reason for those
         stopped = np.asarray(jax.device_get(carry[1].stopped))
         records = {}

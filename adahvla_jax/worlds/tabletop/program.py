@@ -10,7 +10,8 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-from adahvla_jax.worlds.tabletop.segment import ee_pose, make_arm_segment
+from adahvla_jax.worlds.boundary_frames import BoundaryFrames
+from adahvla_jax.worlds.tabletop.segment import CAMERAS, ee_pose, make_arm_segment
 from envs_mjx.panda import constants as C
 from envs_mjx.panda import predicates as P
 from envs_mjx.panda.batch import BatchConfig, PandaBatch
@@ -39,6 +40,7 @@ class ArmWorld:
         self.paths: list[list] = [[] for _ in range(B)]
         self.ee = np.zeros((B, 4))
         self.feedback = [{"stopped": False, "failed": False, "skill": "idle", "holding": False} for _ in range(B)]
+        self.rendered = BoundaryFrames(self.env, CAMERAS["image"])  # the agent view of any boundary, on demand
 
     def truth(self, b: int) -> dict:
         return {"instance": self.instances[b]}
@@ -57,6 +59,7 @@ class ArmWorld:
         self.done = np.where(mask[:, None], P.advance_stages(self.done, now, self.env.goals), self.done)
 
     def views(self, R: int, t: float, live) -> dict:
+        self.rendered.keep(R, self.qpos)
         rgb = dict(zip(live, self.env.rgb(self.gid[live], self.depth[live], live)))  # live rows only
         return {b: FrameView(R, t, rgb[b], self.depth[b], self.seg[b], self._proprio(b), self.qpos[b].copy())
                 for b in live}
