@@ -58,3 +58,37 @@ class EvidenceLog:
 
 def read(path: Path | str) -> dict:
     return msgpack.unpackb(Path(path).read_bytes(), raw=False)
+
+
+def sample(doc: dict, n: int = 6) -> list[dict]:
+    """``n`` of a rollout's records with a frame, evenly spaced over its decisions (first and last included)."""
+    recs = [r for r in doc["records"] if "frame_jpeg" in r]
+    return recs if len(recs) <= n else [recs[round(i * (len(recs) - 1) / (n - 1))] for i in range(n)]
+
+
+def contact_sheet(doc: dict, n: int = 6, cols: int = 3) -> np.ndarray:
+    """One rgb image: ``sample(doc, n)``'s frames in rows of ``cols``, each labelled with its request id."""
+    tiles = []
+    for rec in sample(doc, n):
+        img = cv2.cvtColor(cv2.imdecode(np.frombuffer(rec["frame_jpeg"], np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        cv2.putText(img, f"R_{rec['R']}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        tiles.append(img)
+    tiles += [np.zeros_like(tiles[0])] * (-len(tiles) % cols)
+    return np.concatenate([np.concatenate(tiles[i:i + cols], 1) for i in range(0, len(tiles), cols)], 0)
+
+
+def main(argv=None) -> int:
+    """``python -m adahvla_jax.evidence ROLLOUT.msgpack --out sheet.jpg [--n 6]``: a rollout's frames."""
+    import argparse
+    ap = argparse.ArgumentParser(prog="python -m adahvla_jax.evidence", description=main.__doc__)
+    ap.add_argument("rollout", type=Path)
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--n", type=int, default=6)
+    args = ap.parse_args(argv)
+    args.out.write_bytes(jpeg(contact_sheet(read(args.rollout), args.n)))
+    print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

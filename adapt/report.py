@@ -159,6 +159,25 @@ def _timing_table(out: Path) -> list[str]:
             + [f"<tr><td><b>wall</b></td><td><b>{t['wall_s']:.1f}</b></td><td>100</td></tr></table>"])
 
 
+def _frames_strip(out: Path, sel: dict) -> list[str]:
+    """The boundary frames of one held-out rollout of the first restart's selected harness, as its
+    evidence holds them (ray-cast or rendered: --evidence-frames)."""
+    import base64
+
+    from adahvla_jax.evidence import read, sample
+    r = (sel.get("restarts") or [{}])[0]
+    files = sorted((out / f"restart_{r.get('restart', 0)}" / "test" / f"c{r.get('candidate', 0):02d}"
+                    / "evidence").glob("*.msgpack"))
+    if not files:
+        return []
+    doc = read(files[0])
+    imgs = [f"<figure style='display:inline-block;margin:4px'><img width=320 src='data:image/jpeg;base64,"
+            f"{base64.b64encode(rec['frame_jpeg']).decode()}'><figcaption>R_{rec['R']}: "
+            f"{html.escape(str(rec.get('handoff', {}).get('query', ''))[:60])}</figcaption></figure>"
+            for rec in sample(doc)]
+    return [f"<h2>Frames of {html.escape(doc['key'])}</h2>", *imgs]
+
+
 def write_report(out: Path) -> Path:
     out = Path(out)
     f3 = fig3(out)
@@ -186,6 +205,7 @@ def write_report(out: Path) -> Path:
         parts.append("</table>")
     parts += _calls_table(out)
     parts += _timing_table(out)
+    parts += _frames_strip(out, sel)
     parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
     if traj.exists():
         parts.append(f"<h2>Single VLA, Initial and Adapted on the same instances</h2><img src='{traj.name}' width=900>")

@@ -72,6 +72,7 @@ def test_adapt_runs_on_a_registered_world_end_to_end(tmp_path):
     assert "Initial - Adapted" not in ref["differences"] and "Adapted - Initial" in ref["differences"]
     html = (out / "report.html").read_text()
     assert "against the baselines and the ceiling" in html and "oracle ceiling" in html
+    assert "<h2>Frames of " in html and "data:image/jpeg;base64," in html  # the selected harness's evidence frames
 
 
 SUITE_TEST = re.compile(r"""(startswith|==|!=|\bin\b)\s*\(?["'](navila|arena)-lh""")
