@@ -78,14 +78,16 @@ def contact_sheet(doc: dict, n: int = 6, cols: int = 3) -> np.ndarray:
 
 
 def main(argv=None) -> int:
-    """``python -m adahvla_jax.evidence ROLLOUT.msgpack --out sheet.jpg [--n 6]``: a rollout's frames."""
+    """``python -m adahvla_jax.evidence ROLLOUT.msgpack --out sheet.png [--n 6]``: a rollout's frames
+    (the format by the suffix: .png, .jpg)."""
     import argparse
     ap = argparse.ArgumentParser(prog="python -m adahvla_jax.evidence", description=main.__doc__)
     ap.add_argument("rollout", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=6)
     args = ap.parse_args(argv)
-    args.out.write_bytes(jpeg(contact_sheet(read(args.rollout), args.n)))
+    if not cv2.imwrite(str(args.out), cv2.cvtColor(contact_sheet(read(args.rollout), args.n), cv2.COLOR_RGB2BGR)):
+        raise SystemExit(f"error: could not write {args.out}")
     print(args.out)
     return 0
 

@@ -125,3 +125,23 @@ def test_evidence_frames_are_rendered_when_asked_and_change_no_outcome(tmp_path)
     assert docs["raycast"]["outcome"] == docs["rendered"]["outcome"] and docs["raycast"]["path"] == docs["rendered"]["path"]
     strip = lambda d: [{k: v for k, v in r.items() if k != "frame_jpeg"} for r in d["records"]]  # noqa: E731
     assert strip(docs["raycast"]) == strip(docs["rendered"])
+
+
+@pytest.mark.slow
+def test_mjx_and_the_c_engine_render_the_same_boundary_frame():
+    """Both backends keep the boundary's qpos and draw it with the same tracer (MJX: the layout's
+    fields in a scratch model; the C engine: the instance's own model)."""
+    from adahvla_jax.config import EnvConfig, EvalConfig
+    from adahvla_jax.engine import make_world
+    from adahvla_jax.evaluate import build_run
+    imgs = {}
+    for backend in ("mujoco", "mjx"):
+        run = build_run(EvalConfig(env=EnvConfig(suite="navila-lh", backend=backend), split="adapt", limit=2))
+        by_id = {i["id"]: i for i in run.suite["instances"]}
+        world = make_world(run.suite, run.config.env, [by_id[i] for i in run.instance_ids()], run.executor)
+        world.init(jax.vmap(jax.random.PRNGKey)(np.arange(2)))
+        world.views(0, 0.0, np.arange(2))
+        imgs[backend] = np.stack(world.rendered.render([(0, 0), (1, 0)], (160, 120))).astype(float)
+        world.close()
+    mse = ((imgs["mujoco"] - imgs["mjx"]) ** 2).mean()
+    assert 10 * np.log10(255 ** 2 / max(mse, 1e-9)) >= 30
