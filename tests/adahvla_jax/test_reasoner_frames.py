@@ -88,6 +88,17 @@ def test_a_rendered_boundary_frame_is_lit_rgb_not_the_ray_cast(nav_world):
     assert np.abs(other.astype(int) - img).mean() > 5  # another instance, another layout
 
 
+def test_the_openai_reasoner_asks_for_frames_at_the_reasoners_size():
+    from envs_mjx.render import REASONER_SIZE
+    from harness.reasoners.openai_compat import OpenAIReasoner
+    from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
+    vlm = OpenAIReasoner("http://127.0.0.1:9/v1", "m")
+    assert wants_rendered_frames(vlm) == REASONER_SIZE and vlm.image_size == max(REASONER_SIZE)
+    from harness.reasoners.perceiving import PerceivingReasoner
+    from harness.reasoners.oracle import OracleReasoner
+    assert wants_rendered_frames(PerceivingReasoner()) is None and wants_rendered_frames(OracleReasoner()) is None
+
+
 def test_a_real_vlm_is_sent_320x240_jpegs(server, tmp_path):
     """End to end, navigation on the C engine: every image the OpenAI-compatible server receives
     is a 320x240 JPEG of the renderer (every ask is refused: the harness holds, the frames go out)."""
@@ -123,6 +134,9 @@ def test_evidence_frames_are_rendered_when_asked_and_change_no_outcome(tmp_path)
                   for r in d["records"]] for k, d in docs.items()}
     assert set(shapes["raycast"]) == {(30, 40, 3)} and set(shapes["rendered"]) == {(240, 320, 3)}
     assert docs["raycast"]["outcome"] == docs["rendered"]["outcome"] and docs["raycast"]["path"] == docs["rendered"]["path"]
+    from adahvla_jax.evidence import main as sheet
+    assert sheet([str(next((tmp_path / "rendered" / "evidence").glob("*.msgpack"))), "--out", str(tmp_path / "s.png")]) == 0
+    assert cv2.imread(str(tmp_path / "s.png")).shape == (240, 3 * 320, 3)  # the 3 frames in a row
     strip = lambda d: [{k: v for k, v in r.items() if k != "frame_jpeg"} for r in d["records"]]  # noqa: E731
     assert strip(docs["raycast"]) == strip(docs["rendered"])
 
