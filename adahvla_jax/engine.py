@@ -20,21 +20,22 @@ import jax
 import numpy as np
 
 from adahvla_jax.evidence import EvidenceLog
+from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
+from envs_mjx.render.cameras import REASONER_SIZE
 from executors.base import Context
 from harness.api import ReasonerError, Task
-from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
 from harness.reasoners.base import is_privileged
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
 
-
-EVIDENCE_SIZE = (320, 240)  # rendered evidence frames: envs_mjx.render.REASONER_SIZE, what a real VLM is shown
+EVIDENCE_SIZE = REASONER_SIZE  # rendered evidence frames: what a real VLM is shown (drawn once for both)
 EVIDENCE_FRAMES = ("raycast", "rendered")
 
 
 def default_evidence_frames() -> str:
     """Rendered evidence frames where JAX has an accelerator; the ray-cast on a CPU host, where a
-    320x240 frame costs about 0.2-0.4 s (docs/rendering.md, "Reasoner and evidence frames")."""
+    320x240 frame costs 0.2-0.35 s in navigation and 2-3 s on the table top (docs/rendering.md,
+    "Reasoner and evidence frames")."""
     return "raycast" if jax.default_backend() == "cpu" else "rendered"
 
 
@@ -151,8 +152,8 @@ class Batch:
         self.serve = Reasoners(backends, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
                                {it.key: b for b, it in enumerate(items)}, render)
         # evidence frames: the boundary view (the ray-cast), or lit RGB at the reasoner's size
-        frames = config.evidence_frames or default_evidence_frames()
-        self.evidence_render = render if evidence is not None and frames == "rendered" else None
+        kind = config.evidence_frames or default_evidence_frames()
+        self.evidence_render = render if evidence is not None and kind == "rendered" else None
         n = B + len(self.pads)
         self.active = np.arange(n) < B
         self.declared = np.zeros(B, bool)

@@ -21,7 +21,7 @@ import jax
 import mujoco
 import numpy as np
 
-_PROGRAMS: dict = {}  # (scene, camera) -> (Renderer, jitted render): shared by every batch of a process
+_PROGRAMS: dict = {}  # (scene, camera) -> (Renderer, jitted render): built once per process, for every batch
 QPOS = mujoco.mjtState.mjSTATE_QPOS
 
 
@@ -34,7 +34,7 @@ def wants_rendered_frames(backend) -> tuple[int, int] | None:
 
 def _program(env, camera):
     from envs_mjx import render as R
-    key = (type(env).__name__, getattr(env.config, "body", None), camera)
+    key = (type(env).__name__, getattr(env.config, "body", None), env.model.ngeom, env.model.nbody, camera)
     if key not in _PROGRAMS:
         r = R.Renderer(env.model, camera)
         _PROGRAMS[key] = (r, jax.jit(r.render))
