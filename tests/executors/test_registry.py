@@ -7,13 +7,15 @@ from adahvla_jax.worlds import get_world, load_suite
 from executors import base as B
 
 BUILT_IN = {**get_world("navigation").executors, **get_world("tabletop").executors}
+# the pixel VLAs are policy objects (interface v2): tests/executors/test_pixel_vla.py runs them
+EXECUTORS = {n: t for n, t in BUILT_IN.items() if not t.startswith("executors.vla.pixels:")}
 
 
 def test_the_worlds_executors_are_known_by_name():
-    assert len(BUILT_IN) == 5 and set(BUILT_IN) <= set(registry.known_executors())
+    assert len(BUILT_IN) == 7 and len(EXECUTORS) == 5 and set(BUILT_IN) <= set(registry.known_executors())
 
 
-@pytest.mark.parametrize("name", sorted(BUILT_IN))
+@pytest.mark.parametrize("name", sorted(EXECUTORS))
 def test_every_registered_executor_jits(name):
     ex = registry.make_executor(name)
     cfg = ex.config
