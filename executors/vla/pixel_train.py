@@ -134,13 +134,12 @@ def rollouts(world: str, suite: dict, teacher, drive: np.ndarray, env_config, se
     from executors.vla.teacher import drained
     from harness.sandbox import revision_digest
     w = get_world(world)
-    revisions = {revision_digest(Path(w.harnesses[h]).read_text()): str(w.harnesses[h]) for h in ("initial", "single-vla")}
-    digest = {Path(p).stem: d for d, p in revisions.items()}
+    paths = {h: str(w.harnesses[h]) for h in ("initial", "single-vla")}
+    digest = {h: revision_digest(Path(p).read_text()) for h, p in paths.items()}
+    revisions = {digest[h]: p for h, p in paths.items()}
     oracle = load(w.reasoners["oracle"])(HarnessConfig(reasoner_error=0.0), seed, None)
-    insts = suite["instances"]
-    items = [Item(i["id"], digest["single_vla" if b % SINGLE_SHARE == SINGLE_SHARE - 1 else
-                                 next(k for k in digest if k.startswith("initial"))], i, 0)
-             for b, i in enumerate(insts)]
+    items = [Item(i["id"], digest["single-vla" if b % SINGLE_SHARE == SINGLE_SHARE - 1 else "initial"], i, 0)
+             for b, i in enumerate(suite["instances"])]
     batch = Batch(items, suite, env_config, teacher, revisions, oracle, RolloutConfig(repeats=1, seed=seed))
     B, K = len(items), teacher.student.policy.spec.horizon
     E = teacher.config.frame_every

@@ -4,7 +4,6 @@ student is shown and the expert's labels inside the real segment, and the expert
 as the host says."""
 
 from dataclasses import replace
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
