@@ -1,11 +1,12 @@
-"""The navila-lh suite (version 2): 65 long-horizon instances in three splits over procedural layouts.
+"""The navila-lh suite (version 3): 89 long-horizon instances in four splits over procedural layouts.
 
-Splits (``suite["splits"]``): ``adapt`` (10, what adaptation sees), ``dev`` (15, for tuning scenes,
-stand-ins or agents) and ``test`` (40, final tables only). A layout *family* is a room-graph shape
-(``layouts.SHAPES``); a layout is one family drawn with one seed (doorways, colours, landmarks).
-The test split's instances come from families that no adapt or dev instance uses
-(``FAMILIES``), and the dev split's layouts are other draws than the adapt split's, so neither
-tuning on dev nor adapting on adapt has seen a test room graph.
+Splits (``suite["splits"]``): ``adapt`` (24, what adaptation sees), ``dev`` (15, for tuning scenes,
+stand-ins or agents), ``test`` (40, final tables only) and ``adapt-v2`` (version 2's 10 adaptation
+instances, kept for comparison). A layout *family* is a room-graph shape (``layouts.SHAPES``); a
+layout is one family drawn with one seed (doorways, colours, landmarks). The test split's instances
+come from families that no adapt or dev instance uses (``FAMILIES``), and the dev and adapt splits'
+layouts are other draws than each other's, so neither tuning on dev nor adapting on adapt has seen
+a test room graph.
 
 Every instance has at least one leg where context matters (each goal's ``hard`` lists them):
 ``out_of_view`` (the leg's target is outside the camera's field of view where the leg starts: the
@@ -15,9 +16,16 @@ judges from the wrong frame confuses them; layouts place such distractors on pur
 ``turn_door`` (a doorway reached right after a turn, whose approach frames the reasoner needs to
 confirm the passage).
 
-The suite is a versioned data file (``data/navila_lh_v2.json``) written by this module's generator;
-loading never regenerates it, so results stay comparable across versions of the generator. Version
-1 (50 instances, 10/40 split, no dev split, the same layouts for adapt and test) is in git history.
+The suite is a versioned data file (``data/navila_lh_v3.json``) written by this module's generator;
+loading never regenerates it, so results stay comparable across versions of the generator.
+Version 3 keeps every record of version 2 (its 65 instances, 16 layouts, dev and test splits:
+the test tables of version 2 stay valid) and replaces the adaptation split: with the perceiving
+reasoner the Initial Harness scored 96.7 % on version 2's 10 adaptation instances x 3 repeats, so
+every adaptation search ended among tied candidates. Version 3's ``adapt`` split (``adapt_v3``)
+draws 24 instances from three new layouts each of the two larger adapt families (t-shape, corridor;
+never a test family), each instance with at least three context-heavy legs (Initial Harness,
+perceiving reasoner, 3 repeats: 87.5 %). Version 1 (50 instances, 10/40 split, no dev split, the
+same layouts for adapt and test) and version 2's data file are in git history.
 
     python -m envs_mjx.go2.suite --write     # regenerate the data file (changes the suite!)
 """
@@ -38,13 +46,16 @@ from envs_mjx.go2.nav_task import (ROBOT_RADIUS, Geodesic, doorway_goal, landmar
                                    segment_clearance)
 
 DATA = Path(__file__).parent / "data"
-SUITE_FILE = DATA / "navila_lh_v2.json"
-VERSION = "navila-lh/2"
-SPLITS = {"adapt": 10, "dev": 15, "test": 40}  # instances per split, generated in this order
+SUITE_FILE = DATA / "navila_lh_v3.json"
+VERSION = "navila-lh/3"
+SPLITS = {"adapt": 10, "dev": 15, "test": 40}  # version 2's instances per split, generated in this order
 # families apart, each side with small and large room graphs (2/4/6 rooms; 3/3/4/5/4)
 FAMILIES = {"adapt": ("two-rooms", "t-shape", "corridor"), "dev": ("two-rooms", "t-shape", "corridor"),
             "test": ("row-of-three", "l-shape", "square", "u-shape", "zigzag")}
 LAYOUTS_PER_FAMILY = {"adapt": 1, "dev": 1, "test": 2}
+# version 3's adaptation split (adapt_v3): the larger adapt room graphs, three new draws of each,
+# instances with at least three context-heavy legs
+ADAPT_V3 = {"n": 24, "families": ("t-shape", "corridor"), "layouts_per_family": 3, "min_hard": 3}
 LOOKALIKE_M = 2.0  # a same-coloured distractor this near the leg's straight path makes it a lookalike leg
 MAX_SIM_SECONDS, MAX_DECISIONS = 180.0, 128
 
@@ -200,7 +211,7 @@ def split_layouts(seed: int) -> dict[str, list[dict]]:
     return out
 
 
-def generate(seed: int = 2026) -> dict:
+def generate_v2(seed: int = 2026) -> dict:
     by_split = split_layouts(seed)
     instances, splits = [], {}
     for si, (split, n) in enumerate(SPLITS.items()):
@@ -216,9 +227,36 @@ def generate(seed: int = 2026) -> dict:
                 instances.append(inst)
                 ids.append(inst["id"])
         splits[split] = sorted(ids)
-    return {"version": VERSION, "seed": seed, "max_sim_seconds": MAX_SIM_SECONDS,
+    return {"version": "navila-lh/2", "seed": seed, "max_sim_seconds": MAX_SIM_SECONDS,
             "max_decisions": MAX_DECISIONS, "layouts": [lay for ls in by_split.values() for lay in ls],
             "instances": instances, "splits": splits}
+
+
+def adapt_v3(seed: int, first_id: int, n: int, families, layouts_per_family: int, min_hard: int):
+    """Version 3's adaptation instances: n instances over further draws of the adapt FAMILIES (seeds
+    apart from every version-2 layout), each with at least min_hard context-heavy legs."""
+    layouts = [make_layout(f"{family}-a{k}", family, seed + 300 + 10 * FAMILIES["adapt"].index(family) + k)
+               for family in families for k in range(1, layouts_per_family + 1)]
+    rng = np.random.default_rng([seed, len(SPLITS)])
+    instances, attempts = [], 0
+    while len(instances) < n:
+        layout = layouts[len(instances) % len(layouts)]
+        attempts += 1
+        if attempts > 100_000:
+            raise RuntimeError("instance generation for the adapt split did not converge; check the layouts")
+        inst = make_instance(layout, rng, f"nav-{first_id + len(instances):03d}")
+        if (inst is not None and sum(bool(g["hard"]) for g in inst["goals"]) >= min_hard
+                and all(inst["instruction"] != i["instruction"] for i in instances)):
+            instances.append(inst)
+    return layouts, instances
+
+
+def generate(seed: int = 2026) -> dict:
+    v2 = generate_v2(seed)
+    layouts, instances = adapt_v3(seed, len(v2["instances"]), **ADAPT_V3)
+    splits = {**v2["splits"], "adapt": sorted(i["id"] for i in instances), "adapt-v2": v2["splits"]["adapt"]}
+    return {**v2, "version": VERSION, "layouts": v2["layouts"] + layouts,
+            "instances": v2["instances"] + instances, "splits": splits}
 
 
 @lru_cache(maxsize=None)
