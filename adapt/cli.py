@@ -88,6 +88,16 @@ def _configs(args):
     return acfg, ecfg
 
 
+def check_suite_version(out: Path, version: str) -> None:
+    """A run folder's adaptation results name the suite version they were scored on; going on with
+    another version would score later candidates on another adaptation split."""
+    for f in sorted(out.glob("restart_*/adapt/c*/results.json"))[:1]:
+        made = json.loads(f.read_text()).get("suite")
+        if made != version:
+            raise ValueError(f"{out} was adapted on suite {made!r}, this checkout has {version!r} (another "
+                             f"adaptation split); resume it on a checkout of {made!r}, or start a new run folder")
+
+
 def run(args) -> dict:
     from adahvla_jax.config import to_json
     from adahvla_jax.evaluate import build_run, make_reasoner
@@ -106,6 +116,7 @@ def run(args) -> dict:
     shared = AdaptationMemory(args.memory) if args.memory else None
     with timer.phase("start-up (world, suite, executor)"):
         base = build_run(ecfg)  # resolves the world, suite, executor: bad input fails here, before any rollout
+    check_suite_version(out, base.suite["version"])
     initial = base.harness(args.harness)
     restarts = []
     for k in range(args.restarts):

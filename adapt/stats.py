@@ -1,9 +1,27 @@
 """``python -m adapt.stats RUN ...``: each run's SR with its 95 % bootstrap interval over the test
-instances and each run's paired difference from the first (the functions: adahvla_jax.stats)."""
+instances and each run's paired difference from the first (the functions: adahvla_jax.stats). A RUN
+is a results.json, an evaluate run folder, or an adapt run folder: its restarts' selected harnesses,
+each instance's success pooled over the restarts (selected.json's "Adapted")."""
 
 from __future__ import annotations
 
 from adahvla_jax.stats import RESAMPLES, SEED, bootstrap_sr, paired_bootstrap, per_instance, wilson  # noqa: F401
+
+
+def adapted(run) -> dict:
+    """instance -> success of an adapt run folder's selected harnesses, averaged over repeats, then
+    over the restarts (as selected.json's reference row "Adapted")."""
+    import json
+
+    import numpy as np
+    rows = []
+    for sel in sorted(run.glob("restart_*/selected.json")):
+        c = json.loads(sel.read_text())["candidate"]
+        rows.append(per_instance(json.loads((sel.parent / "test" / f"c{c:02d}" / "results.json").read_text())
+                                 ["per_instance"]))
+    if not rows:
+        raise FileNotFoundError(f"{run} holds no restart_*/selected.json: not a finished adapt run")
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
 
 
 def main(argv=None) -> int:
@@ -13,10 +31,14 @@ def main(argv=None) -> int:
     import json
     from pathlib import Path
     ap = argparse.ArgumentParser(prog="python -m adapt.stats", description=main.__doc__)
-    ap.add_argument("results", nargs="+", type=Path, help="results.json files (or their run folders)")
+    ap.add_argument("results", nargs="+", type=Path,
+                    help="results.json files, their run folders, or adapt run folders")
     args = ap.parse_args(argv)
     runs = []
     for p in args.results:
+        if p.is_dir() and (p / "selected.json").is_file():
+            runs.append((str(p), adapted(p)))
+            continue
         p = p / "results.json" if p.is_dir() else p
         if not p.is_file():
             print(f"error: {p} is not a results.json", flush=True)

@@ -19,3 +19,18 @@ def test_sr_interval_and_paired_differences_from_results_files(tmp_path, capsys)
     out = capsys.readouterr().out.splitlines()
     assert "SR 0.0 % [0.0, 0.0]" in out[0] and "SR 75.0 %" in out[1] and "minus" in out[1] and "+75.0" in out[1]
     assert main([str(tmp_path / "missing")]) == 2
+
+
+def test_an_adapt_run_pools_its_restarts_selected_harnesses(tmp_path, capsys):
+    run = tmp_path / "adapt"
+    for k, (cand, successes) in enumerate([(3, [1] * 4), (5, [1, 1, 0, 0])]):
+        rdir = run / f"restart_{k}"
+        (rdir / "test").mkdir(parents=True)
+        _results(rdir / "test" / f"c{cand:02d}", successes)
+        _results(rdir / "test" / "c00", [0] * 4)  # another candidate's test results: not pooled
+        (rdir / "selected.json").write_text(json.dumps({"candidate": cand}))
+    (run / "selected.json").write_text("{}")
+    base = _results(tmp_path / "initial", [0] * 4)
+    assert main([str(base), str(run)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert "SR 75.0 %" in out[1] and "+75.0" in out[1]  # (1 + 1 + 0.5 + 0.5) / 4

@@ -1,3 +1,4 @@
+import hashlib
 import json
 
 import numpy as np
@@ -18,10 +19,10 @@ def test_data_file_is_the_generator_output():
 
 def test_suite_shape():
     d = suite.load()
-    assert d["version"] == suite.VERSION == "navila-lh/2"
-    assert len(d["instances"]) == 65
-    adapt, dev, test = d["splits"]["adapt"], d["splits"]["dev"], d["splits"]["test"]
-    assert (len(adapt), len(dev), len(test)) == (10, 15, 40)
+    assert d["version"] == suite.VERSION == "navila-lh/3"
+    assert len(d["instances"]) == 89
+    sp = d["splits"]
+    assert [len(sp[k]) for k in ("adapt", "dev", "test", "adapt-v2")] == [24, 15, 40, 10]
     assert len({i["layout"] for i in d["instances"]}) >= 6
     for inst in d["instances"]:
         assert len(inst["goals"]) >= 3
@@ -37,7 +38,7 @@ def test_suite_shape():
 def test_splits_are_disjoint_and_test_families_are_unseen():
     d = suite.load()
     sp = d["splits"]
-    assert set(sp) == {"adapt", "dev", "test"}
+    assert set(sp) == {"adapt", "dev", "test", "adapt-v2"}
     ids = [i for s in sp.values() for i in s]
     assert len(ids) == len(set(ids)) and set(ids) == {i["id"] for i in d["instances"]}
     layout_of = {i["id"]: i["layout"] for i in d["instances"]}
@@ -46,10 +47,48 @@ def test_splits_are_disjoint_and_test_families_are_unseen():
     families = {k: {family[n] for n in v} for k, v in layouts.items()}
     assert not families["test"] & (families["adapt"] | families["dev"])  # no test room graph seen before
     assert not layouts["dev"] & layouts["adapt"]  # dev: separate layouts
+    assert not layouts["adapt"] & (layouts["adapt-v2"] | layouts["test"])  # version 3's adapt: new draws
     assert len(families["test"]) >= 4
     for k, v in sp.items():  # every kind of context-heavy leg in every split
         tags = {t for i in d["instances"] if i["id"] in v for g in i["goals"] for t in g["hard"]}
         assert tags == {"out_of_view", "lookalike", "turn_door"}, (k, tags)
+
+
+# sha256 of the test split's records (ids, instances, their layouts, the episode limits) in version 2,
+# the version whose test tables docs/results.md reports: a suite version must leave them as they are
+TEST_SPLIT_V2 = "c23a09e72831650881b14929f661b22f7b325edee0dd2b286aa28aa34f34d105"
+
+
+def _test_split_digest(d: dict) -> str:
+    by = {i["id"]: i for i in d["instances"]}
+    test = [by[i] for i in d["splits"]["test"]]
+    layouts = {lay["name"]: lay for lay in d["layouts"]}
+    doc = {"ids": d["splits"]["test"], "instances": test,
+           "layouts": [layouts[n] for n in sorted({i["layout"] for i in test})],
+           "limits": [d["max_sim_seconds"], d["max_decisions"]]}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+
+def test_test_split_is_version_2s():
+    d = json.loads(suite.SUITE_FILE.read_text())
+    assert _test_split_digest(d) == TEST_SPLIT_V2
+    by = {i["id"]: i for i in d["instances"]}
+    by[d["splits"]["test"][0]]["start"][2] += 1e-6  # any change to a test record shows
+    assert _test_split_digest(d) != TEST_SPLIT_V2
+
+
+def test_adapt_split_is_the_hard_draws_of_adapt_families():
+    d = suite.load()
+    by = {i["id"]: i for i in d["instances"]}
+    family = {lay["name"]: lay["family"] for lay in d["layouts"]}
+    insts = [by[i] for i in d["splits"]["adapt"]]
+    assert {family[i["layout"]] for i in insts} == set(suite.ADAPT_V3["families"]) <= set(suite.FAMILIES["adapt"])
+    assert len({i["layout"] for i in insts}) == len(suite.ADAPT_V3["families"]) * suite.ADAPT_V3["layouts_per_family"]
+    for inst in insts:
+        assert sum(bool(g["hard"]) for g in inst["goals"]) >= suite.ADAPT_V3["min_hard"], inst["id"]
+    # version 2's records come first, unchanged: only the adaptation split is new
+    assert [i["id"] for i in d["instances"][:65]] == [f"nav-{k:03d}" for k in range(65)]
+    assert d["splits"]["adapt"] == [f"nav-{k:03d}" for k in range(65, 89)]
 
 
 def test_leg_tags_follow_their_geometry():
