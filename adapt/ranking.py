@@ -9,8 +9,14 @@ when its direction cannot be told from the code. Ties go to smaller changes, the
 own order, so the ranking is deterministic.
 
 Measured outcomes feed back: every child this restart already assessed (its adaptation-memory
-record) moves the score of its mechanism and direction: up when supported, down when falsified,
-and down a little when it never acted on a gated instance (nothing there for it to fix).
+record) moves the score of its mechanism and direction: up when supported, down when falsified, by
+the rollouts it gained or lost on its gated instances (at least one), in the unit of the
+hypotheses' weights (the failed rollouts they would explain), so a measured loss of 20 rollouts
+outweighs a hypothesis that would explain 6; down a little when it never acted on a gated instance
+(nothing there for it to fix). A direction whose children lost more than they gained is refuted:
+the hypotheses that pointed to it no longer count for it (they were put to the test on the rollouts
+they claimed to explain), so the next proposal takes another mechanism or direction instead of a
+larger step of the same one.
 """
 
 from __future__ import annotations
@@ -71,9 +77,20 @@ _CHANGE = re.compile(r"^\s*(\w+)\s*:\s*[\w.]+\s*=\s*([^#\s]+).*\(was ([^)]*)\)\s
 _VERDICT = {"supported": 1.0, "falsified": -1.0, "untested": -0.5}
 
 
+def _measured(record: dict) -> float:
+    """What an assessed child says about its direction, in rollouts: its targeted effect (gated
+    instances), at least one either way; an untested child a little against."""
+    v, effect = record.get("verdict"), record.get("targeted_effect") or 0
+    if v == "supported":
+        return max(1.0, float(effect))
+    if v == "falsified":
+        return min(-1.0, float(effect))
+    return _VERDICT.get(v, 0.0)
+
+
 def lessons(records: list[dict], params: dict) -> dict:
-    """(mechanism, direction) -> summed verdicts of assessed children, read from their recorded
-    edits: the parameter lines they changed; ``params`` is name -> edit_space.Param."""
+    """(mechanism, direction) -> summed measured effects of assessed children (``_measured``), read
+    from their recorded edits: the parameter lines they changed; ``params`` is name -> edit_space.Param."""
     from adapt.edit_space import direction_of
     out = {}
     for r in records:
@@ -88,18 +105,20 @@ def lessons(records: list[dict], params: dict) -> dict:
                     continue
                 par = params[m.group(1)]
                 key = (par.mechanism, direction_of(par, old, value))
-                out[key] = out.get(key, 0.0) + _VERDICT.get(r.get("verdict"), 0.0)
+                out[key] = out.get(key, 0.0) + _measured(r)
     return out
 
 
 def score(edit, hyps: list[dict], memory=None, learned: dict | None = None) -> float:
-    s = sum((learned or {}).get(md, 0.0) for md in edit.direction)
+    learned = learned or {}
+    s = sum(learned.get(md, 0.0) for md in edit.direction)
     for mech, direction in edit.direction:
+        refuted = learned.get((mech, direction), 0.0) < 0  # measured: the direction lost rollouts
         for h in hyps:
             if h["mechanism"] != mech:
                 continue
             if direction == h["direction"] and direction != "changed":
-                m = 1.0
+                m = 0.0 if refuted else 1.0
             elif direction == _OPPOSITE.get(h["direction"]):
                 m = -1.0
             else:

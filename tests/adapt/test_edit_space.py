@@ -143,3 +143,22 @@ def test_wilson_interval():
     assert wilson(10, 10)[1] == pytest.approx(1) and np.isclose(sum(wilson(3, 10)) / 2, (3 + 1.92) / (10 + 3.84), atol=1e-3)
     with pytest.raises(ValueError):
         wilson(0, 0)
+
+
+def test_a_measured_loss_refutes_its_direction_for_the_next_proposal():
+    from adapt.edit_space import parameters
+    from adapt.ranking import lessons
+    src = (REVISIONS / "initial_nav.py").read_text()
+    edits, hyps = space(src), hypotheses(_obs({"lost_after_advance": 12}))
+    first = rank(edits, hyps)[0][1]
+    assert first.direction == (("progress", "less"),)
+    child = next(e for e in edits if e.name == first.name)
+    record = {"change": [list(e) for e in child.edits], "verdict": "falsified", "targeted_effect": -20}
+    learned = lessons([record], parameters(src))
+    assert learned == {("progress", "less"): -20.0}
+    after = rank(edits, hyps, tried={first.name}, learned=learned)
+    assert ("progress", "less") not in after[0][1].direction  # not a larger step of the refuted direction
+    assert all(s < 0 for s, e in after if e.direction == (("progress", "less"),))
+    # a small loss refutes it too: the hypothesis was put to the test on the rollouts it claimed
+    small = lessons([{**record, "targeted_effect": 0}], parameters(src))
+    assert ("progress", "less") not in rank(edits, hyps, tried={first.name}, learned=small)[0][1].direction
