@@ -105,7 +105,7 @@ register_executor("tiny-openpi-wrong-shape", f"{__name__}:WrongShape")
 register_executor("tiny-openpi-nan", f"{__name__}:NanFor")
 
 
-def _config(suite, backend="mujoco", executor="tiny-openpi", split="adapt", decisions=2):
+def _config(suite, backend="mujoco", executor="tiny-openpi", split="dev", decisions=2):
     cam = (16, 12) if suite == "navila-lh" else (32, 24)
     return EvalConfig(env=EnvConfig(suite=suite, backend=backend, width=cam[0], height=cam[1]),
                       executor=ExecutorConfig(name=executor), rollout=RolloutConfig(repeats=1, max_decisions=decisions),
