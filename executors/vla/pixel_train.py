@@ -272,18 +272,8 @@ def plot(curve: list, rounds: list, path: Path, discrete: bool) -> None:
 
 def ship(run: Path, world: str) -> Path:
     from executors.vla.pixels import PARAMS, SPECS
-    dest = PARAMS / SPECS[world].checkpoint
-    if not (run / "checkpoint").exists():
-        raise SystemExit(f"{run} holds no checkpoint/ (train first)")
-    if dest.exists():
-        shutil.rmtree(dest)
-    dest.mkdir(parents=True)
-    # orbax's commit_success.txt records the machine's absolute path; restoring does not need it
-    shutil.copytree(run / "checkpoint", dest / "checkpoint", ignore=shutil.ignore_patterns("commit_success.txt"))
-    for f in ("meta.json", "curve.png"):
-        if (run / f).exists():
-            shutil.copy(run / f, dest / f)
-    return dest
+    from executors.vla.train import ship as copy_run
+    return copy_run(run, PARAMS / SPECS[world].checkpoint)
 
 
 def save(out: Path, params, meta: dict) -> None:

@@ -151,19 +151,21 @@ def plot(curve, path: Path) -> None:
     plt.close(fig)
 
 
-def ship(run: Path) -> Path:
+def ship(run: Path, dest: Path | None = None) -> Path:
+    """Copy a run's checkpoint, meta.json and curve.png into the package (default: the tiny VLA's)."""
     from executors.vla.head import SHIPPED
+    dest = dest or SHIPPED
     if not (run / "checkpoint").exists():
         raise SystemExit(f"{run} holds no checkpoint/ (train first)")
-    if SHIPPED.exists():
-        shutil.rmtree(SHIPPED)
-    SHIPPED.mkdir(parents=True)
+    if dest.exists():
+        shutil.rmtree(dest)
+    dest.mkdir(parents=True)
     # orbax's commit_success.txt records the machine's absolute path; restoring does not need it
-    shutil.copytree(run / "checkpoint", SHIPPED / "checkpoint", ignore=shutil.ignore_patterns("commit_success.txt"))
+    shutil.copytree(run / "checkpoint", dest / "checkpoint", ignore=shutil.ignore_patterns("commit_success.txt"))
     for f in ("meta.json", "curve.png"):
         if (run / f).exists():
-            shutil.copy(run / f, SHIPPED / f)
-    return SHIPPED
+            shutil.copy(run / f, dest / f)
+    return dest
 
 
 def main(argv=None) -> int:
