@@ -154,6 +154,8 @@ class Batch:
         # evidence frames: the boundary view (the ray-cast), or lit RGB at the reasoner's size
         kind = config.evidence_frames or default_evidence_frames()
         self.evidence_render = render if evidence is not None and kind == "rendered" else None
+        if rendered is not None:  # boundary states are kept only where something will be drawn from them
+            rendered.wanted = self.evidence_render is not None or any(wants_rendered_frames(b) for b in backends)
         n = B + len(self.pads)
         self.active = np.arange(n) < B
         self.declared = np.zeros(B, bool)

@@ -50,6 +50,7 @@ class BoundaryFrames:
         self.qpos: dict[int, np.ndarray] = {}  # R -> [B, nq] float64
         self._cache: dict = {}  # (b, R, size) -> rgb uint8 [H, W, 3]
         self._looks: dict = {}
+        self.wanted = True  # False: nothing of this batch will be drawn, so no state is kept (the engine says)
         self._lock = threading.Lock()  # the engine serves reasoner asks from a thread pool
         self._data = mujoco.MjData(env.model)  # every instance's model has the base model's structure
         # the CPU traces one instance after the other anyway; an accelerator draws up to 64 at once
@@ -69,7 +70,8 @@ class BoundaryFrames:
 
     def keep(self, R: int, qpos) -> None:
         """The boundary's state of every instance (host or device array [B, nq])."""
-        self.qpos[R] = np.array(jax.device_get(qpos), np.float64)
+        if self.wanted:
+            self.qpos[R] = np.array(jax.device_get(qpos), np.float64)
 
     def render(self, pairs, size: tuple[int, int]) -> list[np.ndarray]:
         """rgb uint8 [H, W, 3] of each (instance, request id) pair at (width, height)."""
