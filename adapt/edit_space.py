@@ -4,7 +4,8 @@
 
 - every exposed parameter of its ``Params`` dataclass over a range around its value (ints: -2..+3
   steps, clamped at 1 or at the Handoff's own bounds; floats: x0.5, x0.75, x1.5, x2; bools, the
-  mechanism switches: flipped);
+  mechanism switches: flipped; strings, a mechanism's behaviour: swapped for each other behaviour
+  the harness's module-level ``ALTERNATIVES`` dict lists for it, direction "alternative");
 - pairwise combinations of the one-step edits of two different parameters.
 
 Nothing here knows a failure mode or a stand-in: neutral and harmful edits are in the space as
@@ -33,6 +34,7 @@ from itertools import combinations
 _BOUNDS = {"vla_frames": (1, 8)}
 _INT_STEPS = (-2, -1, 1, 2, 3)
 _FLOAT_FACTORS = (0.5, 0.75, 1.5, 2.0)
+_HOW = {"changed": "differently", "alternative": "another way"}
 _WAS = re.compile(r"\(was [^)]*\)\s*$")
 
 
@@ -45,6 +47,7 @@ class Param:
     sense: int  # +1: raising it makes its mechanism act more; -1: less; 0: not derivable
     sites: tuple  # ((anchor line, indent, guard, unit ast dump) ...) for the probes
     edited: bool  # already changed in this lineage ("(was V)" on its line)
+    alternatives: tuple = ()  # a string parameter's behaviours (the harness's ALTERNATIVES)
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,10 @@ class _Harness:
         cls = next((n for n in self.tree.body if isinstance(n, ast.ClassDef) and n.name == "Params"), None)
         if cls is None:
             raise ValueError("the harness exposes no Params dataclass: nothing to generate edits from")
+        self.alternatives = {}
+        for n in self.tree.body:
+            if (isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ALTERNATIVES" for t in n.targets)):
+                self.alternatives = {k: tuple(v) for k, v in ast.literal_eval(n.value).items()}
         self.fields = {}
         for n in cls.body:
             if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name) and isinstance(n.value, ast.Constant):
@@ -281,7 +288,8 @@ class _Harness:
                 a = self._anchor(stmt)
                 if a and all(p[0] != a[0] or p[3] != ast.dump(unit) for p in probes):
                     probes.append((*a, ast.dump(unit), unit))
-            out.append(Param(name, value, line, mech, sense, tuple(probes), bool(_WAS.search(line.rstrip("\n")))))
+            out.append(Param(name, value, line, mech, sense, tuple(probes), bool(_WAS.search(line.rstrip("\n"))),
+                             self.alternatives.get(name, ())))
         return out
 
 
@@ -306,7 +314,10 @@ class _Counterfactual(ast.NodeTransformer):
         return node
 
 
-def _new_values(name, value) -> list:
+def _new_values(par: Param) -> list:
+    name, value = par.name, par.value
+    if isinstance(value, str):
+        return [a for a in par.alternatives if a != value]
     if isinstance(value, bool):
         return [not value]
     if isinstance(value, int):
@@ -320,7 +331,7 @@ def _new_values(name, value) -> list:
 
 
 def _step_size(value, new) -> int:
-    if isinstance(value, bool):
+    if isinstance(value, (bool, str)):
         return 1
     if isinstance(value, int):
         return abs(new - value)
@@ -355,7 +366,9 @@ def _probe_edits(h: _Harness, par: Param, new, tag: str) -> list:
 
 def direction_of(par: Param, old, new) -> str:
     """Whether changing the parameter from old to new makes its mechanism act more, less, or
-    (where the code does not tell) differently."""
+    (where the code does not tell) differently; a swapped behaviour is an "alternative"."""
+    if isinstance(par.value, str):
+        return "alternative" if new != old else "changed"
     if isinstance(par.value, bool):
         up = (1 if new else -1) * par.sense
     else:
@@ -371,6 +384,9 @@ def _effect(par: Param, new, direction: str) -> str:
     if isinstance(par.value, bool):
         return (f"the {par.name} switch {'on' if new else 'off'}: the {par.mechanism} mechanism "
                 f"{'acts' if new else 'no longer acts'} this way wherever the probe logs")
+    if isinstance(par.value, str):
+        return (f"{par.name} {par.value!r} -> {new!r}: the {par.mechanism} mechanism acts another way "
+                f"wherever the probe logs")
     how = {"more": "acts more often or on less evidence", "less": "acts less often or on more evidence",
            "changed": "decides differently"}[direction]
     return f"{par.name} {par.value!r} -> {new!r}: the {par.mechanism} mechanism {how} wherever the probe logs"
@@ -395,14 +411,14 @@ def space(source: str, pairs: bool = True) -> list[Edit]:
     params = [p for p in h.params() if not p.edited]
     singles, one_step = [], []
     for par in params:
-        for new in _new_values(par.name, par.value):
+        for new in _new_values(par):
             tag = f"{par.mechanism}:{par.name}"
             d = _direction(par, new)
             e = Edit(name=f"{par.name}={new!r}", mechanism=par.mechanism, tag=tag,
                      changes=((par.name, par.value, new),), direction=((par.mechanism, d),),
                      edits=_merge([[_line_edit(par.line, par.value, new)], _probe_edits(h, par, new, tag)]),
                      predicted_effect=_effect(par, new, d),
-                     hypothesis=f"the {par.mechanism} mechanism should act {d if d != 'changed' else 'differently'} "
+                     hypothesis=f"the {par.mechanism} mechanism should act {_HOW.get(d, d)} "
                                 f"({par.name} {par.value!r} -> {new!r})",
                      step=_step_size(par.value, new))
             singles.append(e)

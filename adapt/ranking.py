@@ -4,8 +4,8 @@ The analysis (adapt.analysis.observe) gives each failed rollout a signature; eac
 implicates harness mechanisms, each with the direction the failure points to (a plan that moved on
 before its goal was reached: progress should act *less* readily). These are hypotheses, one per
 (signature, mechanism), weighted by how many rollouts they would explain. An edit scores by the
-hypotheses on the mechanisms it touches: + when its direction agrees, - when it opposes, a little
-when its direction cannot be told from the code. Ties go to smaller changes, then to the space's
+hypotheses on the mechanisms it touches: + when its direction agrees (a swapped behaviour agrees
+with "alternative"), - when it opposes, a little when its direction cannot be told from the code. Ties go to smaller changes, then to the space's
 own order, so the ranking is deterministic.
 
 Measured outcomes feed back: every child this restart already assessed (its adaptation-memory
@@ -38,9 +38,12 @@ IMPLICATES = {
         ("recovery", "more", "nothing went back to the undone stage")),
     "lost_after_advance": (
         ("progress", "less", "after an advance the new target was never found: the advance came too early"),
-        ("recovery", "more", "recovery did not bring the target back into view")),
+        ("recovery", "more", "recovery did not bring the target back into view"),
+        ("recovery", "alternative", "the correction did not bring the target back: another kind of correction")),
     "recover_thrash": (
         ("recovery", "less", "recovery started again and again without getting closer"),
+        ("recovery", "alternative", "the same correction was issued again and again to no effect: "
+                                    "another kind of correction is needed"),
         ("context", "changed", "execution and recovery alternate on what the VLA is shown")),
     "generic": (
         ("recovery", "more", "the episode ran out of time without a specific pattern: it gave up or never corrected"),
@@ -113,7 +116,8 @@ def score(edit, hyps: list[dict], memory=None, learned: dict | None = None) -> f
     learned = learned or {}
     s = sum(learned.get(md, 0.0) for md in edit.direction)
     for mech, direction in edit.direction:
-        refuted = learned.get((mech, direction), 0.0) < 0  # measured: the direction lost rollouts
+        # measured: the direction lost rollouts (one swapped behaviour failing refutes no other)
+        refuted = learned.get((mech, direction), 0.0) < 0 and direction != "alternative"
         for h in hyps:
             if h["mechanism"] != mech:
                 continue

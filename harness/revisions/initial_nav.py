@@ -13,6 +13,14 @@ named parameters and each switchable off through ``Task.options`` (the runtime a
                  ("compact_context" on): the reasoner sees only the latest frame.
 - recovery       ("recover"):      when the VLA stops short, stalls or loses its target, a corrective
                                    query is kept until the target is back in view.
+                 ("recover_query"): what the corrective query says: "look_for" turns toward where
+                                   the reasoner last placed the target (right when it cannot tell)
+                                   and names the target; "explore" only turns, naming nothing, so
+                                   a VLA that takes the target for near and in view moves all the same.
+                 ("resume_query"): what the VLA is told when a correction ends: "clause", the goal's
+                                   instruction as planned; "skill", the same without the clause's
+                                   leading turn ("turn around and ..."), which was meant for the
+                                   heading at the goal's start, not for the heading the correction left.
 - completion     ("completion"):   the stop is declared only when the reasoner confirms the final
                                    goal against the remaining goals on ``confirm_stop`` consecutive
                                    boundaries. Off: stop when the VLA stops on the last goal.
@@ -22,6 +30,9 @@ premature still leaves the later goals and the completion check to catch it, but
 episode and nothing can take it back; a reasoner judging from one frame errs now and then (a
 target at the edge of its stopping distance while the robot is still moving), so the one
 irreversible decision gets a second look, one boundary later.
+
+``ALTERNATIVES`` lists, for each parameter that picks a behaviour rather than a number, the
+behaviours it may take (the first is this harness's); the revision space swaps among them.
 
 Why the reasoner gets the recent frames: whether a goal is reached is not always visible in one
 frame. A doorway passage is the clearest case: ahead of it, however near, the robot has not passed
@@ -35,11 +46,18 @@ question, so checkpoints (4) + recent (3) + latest stay well inside that.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 
 from harness.api import API_VERSION, Handoff, ReasonerError  # noqa: F401
 
 API_VERSION = API_VERSION
+
+ALTERNATIVES = {
+    "recover_query": ("look_for", "explore"),
+    "resume_query": ("clause", "skill"),
+}
+_LEADING_TURN = re.compile(r"^\s*turn\s+(?:left|right|around)\s*,?\s*(?:and\s+)?(?:then\s+)?", re.I)
 
 
 @dataclass(frozen=True)
@@ -58,6 +76,8 @@ class Params:
     max_recover_boundaries: int = 6  # give up a corrective query after this many boundaries
     checkpoints: int = 4  # goal-confirmation frames kept for the reasoner
     recent_frames: int = 3  # boundaries before the latest whose frames the reasoner also sees
+    recover_query: str = "look_for"  # the corrective query (ALTERNATIVES)
+    resume_query: str = "clause"  # the query when a correction ends (ALTERNATIVES)
 
 
 @dataclass
@@ -107,6 +127,16 @@ def _reasoner_frames(s: State, latest: int) -> list:
     recent = s.seen[-p.recent_frames - 1:-1] if p.recent_frames > 0 else []
     earlier = set(s.checkpoints[-p.checkpoints:] if p.checkpoints > 0 else []) | set(recent)
     return sorted(r for r in earlier if r < latest) + [latest]
+
+
+def _resumed(s: State) -> str:
+    """The query when a correction ends."""
+    if not s.params.task_plan:
+        return s.instruction
+    text = s.goals[s.index]["instruction"]
+    if s.params.resume_query == "skill":
+        text = _LEADING_TURN.sub("", text, count=1) or text
+    return text
 
 
 def _stalled(s: State) -> bool:
@@ -168,14 +198,17 @@ def step(s: State, obs, reasoner):
         if s.mode == "recover":
             if status["visible"] or R - s.recover_since >= p.max_recover_boundaries:
                 s.mode, s.recover_since = "execute", -1
-                s.query = s.goals[s.index]["instruction"] if p.task_plan else s.instruction
+                s.query = _resumed(s)
                 refresh = p.buffer_reset
                 mechanisms.append("recover_end")
         elif deviation:
             s.mode, s.recover_since = "recover", R
             turn = {"left": "turn left and ", "right": "turn right and ",
                     "behind": "turn around and "}.get(status["direction"], "turn right and ")
-            s.query = f"{turn}look for the {target}" if target != "unknown" else "turn around"
+            if p.recover_query == "look_for" and target != "unknown":
+                s.query = f"{turn}look for the {target}"
+            else:  # a turn alone: the VLA is sent no target to approach or stop by
+                s.query = turn.removesuffix(" and ") if target != "unknown" else "turn around"
             refresh = True  # a corrective query must not be read against stale frames
             mechanisms.append("recover")
     if not p.completion and not p.task_plan and stopped:

@@ -162,3 +162,52 @@ def test_a_measured_loss_refutes_its_direction_for_the_next_proposal():
     # a small loss refutes it too: the hypothesis was put to the test on the rollouts it claimed
     small = lessons([{**record, "targeted_effect": 0}], parameters(src))
     assert ("progress", "less") not in rank(edits, hyps, tried={first.name}, learned=small)[0][1].direction
+
+
+def test_a_behaviour_is_swapped_for_each_alternative_the_harness_lists():
+    from adapt.edit_space import parameters
+    from adapt.ranking import lessons
+    src = (REVISIONS / "initial_nav.py").read_text()
+    edits = {e.name: e for e in space(src)}
+    swap = edits["recover_query='explore'"]
+    assert swap.direction == (("recovery", "alternative"),) and "resume_query='skill'" in edits
+    assert not any(n.startswith("recover_query='look_for'") for n in edits)  # never its own value
+    # a thrash points first to less recovery; once that lost rollouts, to another kind of correction
+    hyps = hypotheses(_obs({"recover_thrash": 6}))
+    first = rank(list(edits.values()), hyps)[0][1]
+    assert first.direction == (("recovery", "less"),)
+    record = {"change": [list(e) for e in first.edits], "verdict": "falsified", "targeted_effect": -5}
+    learned = lessons([record], parameters(src))
+    after = [e for _, e in rank(list(edits.values()), hyps, tried={first.name}, learned=learned)[:3]]
+    assert any(e.direction == (("recovery", "alternative"),) for e in after), [e.name for e in after]
+    # one swapped behaviour failing refutes no other
+    swapped = lessons([{"change": [list(x) for x in swap.edits], "verdict": "falsified", "targeted_effect": -3}],
+                      parameters(src))
+    assert swapped == {("recovery", "alternative"): -3.0}
+    later = rank(list(edits.values()), hyps, tried={swap.name}, learned=swapped)
+    assert next(s for s, e in later if e.name == "resume_query='skill'") > 0
+
+
+def test_the_resumed_query_drops_only_a_leading_turn():
+    from harness.api import Frame, Observation, Task
+    src = (REVISIONS / "initial_nav.py").read_text()
+    ns = {}
+    exec(compile(apply_edits(src, {e.name: e for e in space(src)}["resume_query='skill'"].edits), "c", "exec"), ns)
+
+    class R:
+        answers = iter([(False, False), (False, True)])  # not in view (stopped short), then seen
+
+        def ask(self, kind, **kw):
+            if kind == "plan":
+                return {"goals": [{"instruction": "turn around and walk to the red sofa", "completion": "",
+                                   "target": "red sofa"}]}
+            reached, visible = next(self.answers)
+            return {"reached": reached, "visible": visible, "direction": "unknown", "evidence": ""}
+    s = ns["reset"](Task("i", "turn around and walk to the red sofa", {}), R())
+    r = R()
+    queries = []
+    for k in range(2):
+        obs = Observation(k, float(k), Frame(k, float(k), None, None, None), {"stopped": True},
+                          {"odometry": [0.0, 0.0, 0.0]})
+        queries.append(ns["step"](s, obs, r).query)
+    assert queries == ["turn right and look for the red sofa", "walk to the red sofa"]
