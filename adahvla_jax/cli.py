@@ -61,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--suite", default="navila-lh", help=f"suite name ({suites}; default navila-lh)")
     ap.add_argument("--world", action="append", default=[], metavar="MODULE:ATTR",
                     help="register your own world spec (an adahvla_jax.worlds.World) first; repeatable")
-    ap.add_argument("--split", default="test", help="a split of the suite: adapt (10 instances), dev (15, for tuning) or test (40, final tables)")
+    ap.add_argument("--split", default="test", help="a split of the suite: adapt (the adaptation loop's; navila-lh v3: 24 instances), dev (for tuning) or test (40, final tables)")
     ap.add_argument("--harness", default="initial",
                     help="initial, single-vla, or a path to a harness revision .py file")
     ap.add_argument("--ablate", default="", help="comma list of runtime ablations: no-task-plan, "
