@@ -162,7 +162,7 @@ class _Harness:
             raise ValueError("the harness exposes no Params dataclass: nothing to generate edits from")
         self.alternatives = {}
         for n in self.tree.body:
-            if (isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ALTERNATIVES" for t in n.targets)):
+            if isinstance(n, ast.Assign) and any(isinstance(t, ast.Name) and t.id == "ALTERNATIVES" for t in n.targets):
                 self.alternatives = {k: tuple(v) for k, v in ast.literal_eval(n.value).items()}
         self.fields = {}
         for n in cls.body:
@@ -368,7 +368,7 @@ def direction_of(par: Param, old, new) -> str:
     """Whether changing the parameter from old to new makes its mechanism act more, less, or
     (where the code does not tell) differently; a swapped behaviour is an "alternative"."""
     if isinstance(par.value, str):
-        return "alternative" if new != old else "changed"
+        return "alternative"
     if isinstance(par.value, bool):
         up = (1 if new else -1) * par.sense
     else:
@@ -384,11 +384,8 @@ def _effect(par: Param, new, direction: str) -> str:
     if isinstance(par.value, bool):
         return (f"the {par.name} switch {'on' if new else 'off'}: the {par.mechanism} mechanism "
                 f"{'acts' if new else 'no longer acts'} this way wherever the probe logs")
-    if isinstance(par.value, str):
-        return (f"{par.name} {par.value!r} -> {new!r}: the {par.mechanism} mechanism acts another way "
-                f"wherever the probe logs")
     how = {"more": "acts more often or on less evidence", "less": "acts less often or on more evidence",
-           "changed": "decides differently"}[direction]
+           "changed": "decides differently", "alternative": "acts another way"}[direction]
     return f"{par.name} {par.value!r} -> {new!r}: the {par.mechanism} mechanism {how} wherever the probe logs"
 
 

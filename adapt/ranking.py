@@ -5,8 +5,8 @@ implicates harness mechanisms, each with the direction the failure points to (a 
 before its goal was reached: progress should act *less* readily). These are hypotheses, one per
 (signature, mechanism), weighted by how many rollouts they would explain. An edit scores by the
 hypotheses on the mechanisms it touches: + when its direction agrees (a swapped behaviour agrees
-with "alternative"), - when it opposes, a little when its direction cannot be told from the code. Ties go to smaller changes, then to the space's
-own order, so the ranking is deterministic.
+with "alternative"), - when it opposes, a little when its direction cannot be told from the code.
+Ties go to smaller changes, then to the space's own order, so the ranking is deterministic.
 
 Measured outcomes feed back: every child this restart already assessed (its adaptation-memory
 record) moves the score of its mechanism and direction: up when supported, down when falsified, by

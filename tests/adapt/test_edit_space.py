@@ -195,7 +195,8 @@ def test_the_resumed_query_drops_only_a_leading_turn():
     exec(compile(apply_edits(src, {e.name: e for e in space(src)}["resume_query='skill'"].edits), "c", "exec"), ns)
 
     class R:
-        answers = iter([(False, False), (False, True)])  # not in view (stopped short), then seen
+        def __init__(self):
+            self.answers = iter([(False, False), (False, True)])  # not in view (stopped short), then seen
 
         def ask(self, kind, **kw):
             if kind == "plan":
@@ -203,8 +204,8 @@ def test_the_resumed_query_drops_only_a_leading_turn():
                                    "target": "red sofa"}]}
             reached, visible = next(self.answers)
             return {"reached": reached, "visible": visible, "direction": "unknown", "evidence": ""}
-    s = ns["reset"](Task("i", "turn around and walk to the red sofa", {}), R())
     r = R()
+    s = ns["reset"](Task("i", "turn around and walk to the red sofa", {}), r)
     queries = []
     for k in range(2):
         obs = Observation(k, float(k), Frame(k, float(k), None, None, None), {"stopped": True},
