@@ -8,7 +8,8 @@ generated revision space (adapt.edit_space) as the full method.
   higher. No hypotheses, no attribution gate.
 
 Both choose their own parents (``parents(graph, acfg)``, which the loop asks for when an agent
-has it). Their random draws are pure functions of the seed and the graph's state, so a resumed
+has it) and their final candidate (``select``): the best adaptation score among every evaluated
+candidate, whatever its assessment said, since neither has hypotheses to support or refute. Their random draws are pure functions of the seed and the graph's state, so a resumed
 run draws what the uninterrupted one drew.
 """
 
@@ -49,6 +50,9 @@ class _SpaceSearch:
         self.last_abstain = ""
         e = pool[int(_rng(self.seed, parent["index"], len(tried), zlib.crc32(source.encode())).integers(len(pool)))]
         return proposal(e, {"hypothesis": self.why, "indicator": "", "falsifier": ""}, analysis["signature"])
+
+    def select(self, graph, acfg) -> dict:
+        return max(graph.evaluated(), key=graph.priority)
 
     def judge(self, cmp: dict, node: dict) -> str:
         """SR alone, no gate: higher is supported, lower falsified."""

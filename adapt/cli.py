@@ -64,7 +64,8 @@ def build_parser():
     add_reasoner_options(ap)
     ap.add_argument("--no-graph", action="store_true", help="ablation: flat history")
     ap.add_argument("--select", choices=("priority", "sr"), default="priority",
-                    help="ablation sr: choose by adaptation SR alone")
+                    help="priority (default): the best-scoring candidate the assessment accepted; ablation sr: the best "
+                         "adaptation SR, whatever its assessment")
     ap.add_argument("--shared-context", action="store_true", help="ablation: one context for all roles")
     ap.add_argument("--single-agent", action="store_true", help="ablation: one agent does every role")
     ap.add_argument("--merge-evidence-hypotheses", action="store_true",

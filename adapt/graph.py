@@ -2,7 +2,11 @@
 effects, linked to its parent. Persisted atomically (write + rename) after every step.
 
 Priority (for extension and for the final choice): adaptation successes, then targeted effect,
-then overall effect, then the earlier index.
+then overall effect, then the earlier index. The final choice is made among the candidates the
+assessment accepted: the initial harness, and every child whose assessment supported its hypothesis
+without a regression on the adaptation split, whose parent was accepted too. A child that scores
+higher with a falsified hypothesis, or that lost an instance its parent solved, is not chosen, however
+many rollouts it won elsewhere: on a small split such a gain is as likely luck as the revision.
 """
 
 from __future__ import annotations
@@ -76,14 +80,23 @@ class RevisionGraph:
         return (node["adapt"]["successes"] if node.get("adapt") else -1,
                 a.get("targeted_effect", 0), a.get("overall_effect", 0), -node["index"])
 
+    def accepted(self) -> list[dict]:
+        """The initial harness and every evaluated child accepted, as its parent was (see above)."""
+        ok = set()
+        for n in self.nodes:  # parents come before their children
+            a = n.get("assessment") or {}
+            if n["status"] == "evaluated" and (n.get("parent") is None or (
+                    n["parent"] in ok and a.get("verdict") == "supported" and not a.get("regressions"))):
+                ok.add(n["index"])
+        return [self.nodes[i] for i in sorted(ok)]
+
     def active(self) -> list[dict]:
         return [n for n in self.nodes if n["active"]]
 
     def best(self, by: str = "priority") -> dict:
-        pool = self.evaluated()
-        if by == "sr":
-            return max(pool, key=lambda n: (n["adapt"]["success_rate"], -n["index"]))
-        return max(pool, key=self.priority)
+        if by == "sr":  # the ablation: adaptation SR alone, over every evaluated candidate
+            return max(self.evaluated(), key=lambda n: (n["adapt"]["success_rate"], -n["index"]))
+        return max(self.accepted(), key=self.priority)
 
     def support(self, name: str, verdict: str) -> None:
         h = self.data["hypotheses"].setdefault(name, {"supported": 0, "falsified": 0, "untested": 0})

@@ -101,7 +101,11 @@ class Restart:
     def finish(self) -> dict:
         g = self.graph
         if not g.data["done"]:
-            g.data["selected"] = g.best(self.acfg.select)["index"]
+            if hasattr(self.agents, "select"):  # a baseline chooses by its own rule (adapt.baselines)
+                best = self.agents.select(g, self.acfg)
+            else:
+                best = g.best(self.acfg.select)
+            g.data["selected"] = best["index"]
             g.data["done"] = True
             g.save()
         return g.nodes[g.data["selected"]]
