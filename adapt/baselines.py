@@ -9,8 +9,9 @@ generated revision space (adapt.edit_space) as the full method.
 
 Both choose their own parents (``parents(graph, acfg)``, which the loop asks for when an agent
 has it) and their final candidate (``select``): the best adaptation score among every evaluated
-candidate, whatever its assessment said, since neither has hypotheses to support or refute. Their random draws are pure functions of the seed and the graph's state, so a resumed
-run draws what the uninterrupted one drew.
+candidate, whatever its assessment said, since neither has hypotheses to support or refute. Their
+random draws are pure functions of the seed and the graph's state, so a resumed run draws what the
+uninterrupted one drew.
 """
 
 from __future__ import annotations
