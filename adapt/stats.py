@@ -1,7 +1,8 @@
 """``python -m adapt.stats RUN ...``: each run's SR with its 95 % bootstrap interval over the test
 instances and each run's paired difference from the first (the functions: adahvla_jax.stats). A RUN
 is a results.json, an evaluate run folder, or an adapt run folder: its restarts' selected harnesses,
-each instance's success pooled over the restarts (selected.json's "Adapted")."""
+each instance's success pooled over the restarts (selected.json's "Adapted"). ``A+B+C`` pools runs
+the same way: each instance's success averaged over A, B and C (restarts evaluated one by one)."""
 
 from __future__ import annotations
 
@@ -34,16 +35,27 @@ def main(argv=None) -> int:
     ap.add_argument("results", nargs="+", type=Path,
                     help="results.json files, their run folders, or adapt run folders")
     args = ap.parse_args(argv)
+
+    def load(p: Path) -> dict:
+        if p.is_dir() and (p / "selected.json").is_file():
+            return adapted(p)
+        f = p / "results.json" if p.is_dir() else p
+        if not f.is_file():
+            raise FileNotFoundError(f"{f} is not a results.json")
+        return per_instance(json.loads(f.read_text())["per_instance"])
     runs = []
     for p in args.results:
-        if p.is_dir() and (p / "selected.json").is_file():
-            runs.append((str(p), adapted(p)))
-            continue
-        p = p / "results.json" if p.is_dir() else p
-        if not p.is_file():
-            print(f"error: {p} is not a results.json", flush=True)
+        parts = [p] if p.exists() or "+" not in str(p) else [Path(q) for q in str(p).split("+")]
+        try:
+            rows = [load(q) for q in parts]
+        except FileNotFoundError as e:
+            print(f"error: {e}", flush=True)
             return 2
-        runs.append((str(p.parent), per_instance(json.loads(p.read_text())["per_instance"])))
+        if any(r.keys() != rows[0].keys() for r in rows):
+            print(f"error: the runs pooled in {p} are not over the same instances", flush=True)
+            return 2
+        name = str(p.parent) if p.is_file() else str(p)
+        runs.append((name, {k: sum(r[k] for r in rows) / len(rows) for k in rows[0]}))
     base_name, base = runs[0]
     for name, inst in runs:
         s = bootstrap_sr(inst)

@@ -34,3 +34,15 @@ def test_an_adapt_run_pools_its_restarts_selected_harnesses(tmp_path, capsys):
     assert main([str(base), str(run)]) == 0
     out = capsys.readouterr().out.splitlines()
     assert "SR 75.0 %" in out[1] and "+75.0" in out[1]  # (1 + 1 + 0.5 + 0.5) / 4
+
+
+def test_runs_joined_by_plus_are_pooled_instance_by_instance(tmp_path, capsys):
+    a = _results(tmp_path / "a", [1, 1, 0, 0])
+    b = _results(tmp_path / "b", [1, 0, 0, 0])
+    base = _results(tmp_path / "base", [0] * 4)
+    assert main([str(base), f"{a}+{b}"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith(f"{a}+{b}: SR 37.5 %") and "+37.5" in out[1]  # (1 + 0.5 + 0 + 0) / 4
+    other = _results(tmp_path / "other", [1] * 5)
+    assert main([str(base), f"{a}+{other}"]) == 2
+    assert "not over the same instances" in capsys.readouterr().out
