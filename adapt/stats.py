@@ -33,7 +33,7 @@ def main(argv=None) -> int:
     from pathlib import Path
     ap = argparse.ArgumentParser(prog="python -m adapt.stats", description=main.__doc__)
     ap.add_argument("results", nargs="+", type=Path,
-                    help="results.json files, their run folders, or adapt run folders")
+                    help="results.json files, their run folders, or adapt run folders; A+B+C pools runs instance by instance")
     args = ap.parse_args(argv)
 
     def load(p: Path) -> dict:
