@@ -29,6 +29,13 @@ def per_instance(outcomes) -> dict:
     return {k: float(np.mean(v)) for k, v in acc.items()}
 
 
+def pooled(rows: list[dict]) -> dict:
+    """instance -> success averaged over several runs of the same instances (restarts' harnesses)."""
+    if any(r.keys() != rows[0].keys() for r in rows):
+        raise ValueError("the pooled runs are not over the same instances")
+    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+
 def paired_bootstrap(a: dict, b: dict, resamples: int = RESAMPLES, seed: int = SEED, level: float = 0.95) -> dict:
     """SR(b) - SR(a) over the instances both scored: the mean difference and its interval."""
     common = sorted(set(a) & set(b))

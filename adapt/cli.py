@@ -223,9 +223,7 @@ def _reference(out: Path, restarts, bests) -> dict:
     """Single VLA, Initial, Adapted (its instances' success pooled over restarts) and the oracle
     ceiling on the test split: each SR with its 95 % bootstrap interval over the test instances,
     and the paired differences (adahvla_jax.stats)."""
-    import numpy as np
-
-    from adahvla_jax.stats import bootstrap_sr, paired_bootstrap, per_instance
+    from adahvla_jax.stats import bootstrap_sr, paired_bootstrap, per_instance, pooled
 
     def load(folder: Path):
         f = folder / "results.json"
@@ -233,7 +231,7 @@ def _reference(out: Path, restarts, bests) -> dict:
     adapted = [load(r.rdir / "test" / f"c{b['index']:02d}") for r, b in zip(restarts, bests)]
     rows = {"Single VLA": load(out / "baselines" / "test_single-vla"),
             "Initial": load(restarts[0].rdir / "test" / "all_c00") or load(restarts[0].rdir / "test" / "c00"),
-            "Adapted": {k: float(np.mean([a[k] for a in adapted])) for k in adapted[0]},
+            "Adapted": pooled(adapted),
             "oracle ceiling": load(out / "baselines" / "test_oracle")}
     rows = {k: v for k, v in rows.items() if v}
     srs = {k: {"success_rate": b["diff"], "low": b["low"], "high": b["high"], "n": b["n"]}

@@ -6,15 +6,14 @@ the same way: each instance's success averaged over A, B and C (restarts evaluat
 
 from __future__ import annotations
 
-from adahvla_jax.stats import RESAMPLES, SEED, bootstrap_sr, paired_bootstrap, per_instance, wilson  # noqa: F401
+from adahvla_jax.stats import (RESAMPLES, SEED, bootstrap_sr, paired_bootstrap, per_instance, pooled,  # noqa: F401
+                               wilson)
 
 
 def adapted(run) -> dict:
     """instance -> success of an adapt run folder's selected harnesses, averaged over repeats, then
     over the restarts (as selected.json's reference row "Adapted")."""
     import json
-
-    import numpy as np
     rows = []
     for sel in sorted(run.glob("restart_*/selected.json")):
         c = json.loads(sel.read_text())["candidate"]
@@ -22,7 +21,7 @@ def adapted(run) -> dict:
                                  ["per_instance"]))
     if not rows:
         raise FileNotFoundError(f"{run} holds no restart_*/selected.json: not a finished adapt run")
-    return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+    return pooled(rows)
 
 
 def main(argv=None) -> int:
@@ -33,7 +32,8 @@ def main(argv=None) -> int:
     from pathlib import Path
     ap = argparse.ArgumentParser(prog="python -m adapt.stats", description=main.__doc__)
     ap.add_argument("results", nargs="+", type=Path,
-                    help="results.json files, their run folders, or adapt run folders; A+B+C pools runs instance by instance")
+                    help="results.json files, their run folders, or adapt run folders; A+B+C pools runs "
+                         "instance by instance")
     args = ap.parse_args(argv)
 
     def load(p: Path) -> dict:
@@ -47,15 +47,14 @@ def main(argv=None) -> int:
     for p in args.results:
         parts = [p] if p.exists() or "+" not in str(p) else [Path(q) for q in str(p).split("+")]
         try:
-            rows = [load(q) for q in parts]
+            inst = pooled([load(q) for q in parts])
         except FileNotFoundError as e:
             print(f"error: {e}", flush=True)
             return 2
-        if any(r.keys() != rows[0].keys() for r in rows):
-            print(f"error: the runs pooled in {p} are not over the same instances", flush=True)
+        except ValueError as e:
+            print(f"error: {p}: {e}", flush=True)
             return 2
-        name = str(p.parent) if p.is_file() else str(p)
-        runs.append((name, {k: sum(r[k] for r in rows) / len(rows) for k in rows[0]}))
+        runs.append((str(p.parent) if p.is_file() else str(p), inst))
     base_name, base = runs[0]
     for name, inst in runs:
         s = bootstrap_sr(inst)
