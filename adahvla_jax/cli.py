@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
                     "world's: navila-procedural for navila-lh, arena-procedural-high for arena-lh-*)")
     ap.add_argument("--checkpoint", default="", help="weights for the executor: passed to its factory as "
                     "`checkpoint` (a learned head's orbax folder; README, \"Plug a head\")")
+    ap.add_argument("--image-size", type=positive_int, default=0, metavar="N",
+                    help="render the executor's cameras at N x N (passed to its factory as `image_size`; "
+                         "the pixel heads resize the frames to the input they were trained at inside the "
+                         "segment, as a ported VLA's preprocessing does; default: the executor's own size)")
     add_reasoner_options(ap)
     ap.add_argument("--base-url", default="", help="OpenAI-compatible endpoint (with --reasoner openai)")
     ap.add_argument("--model", default="", help="model name at --base-url")
@@ -139,7 +143,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
     return EvalConfig(
         env=EnvConfig(suite=args.suite, body=args.body, backend=args.backend or default_backend(),
                       width=w, height=h, locomotion=args.locomotion),
-        executor=ExecutorConfig(name=args.executor, checkpoint=args.checkpoint),
+        executor=ExecutorConfig(name=args.executor, checkpoint=args.checkpoint, image_size=args.image_size),
         harness=HarnessConfig(harness=args.harness, ablate=tuple(a for a in args.ablate.split(",") if a),
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
                               reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,

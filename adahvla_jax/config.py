@@ -28,6 +28,7 @@ class ExecutorConfig:
     name: str = ""  # "" = the world's default executor
     noise: float = 0.04
     checkpoint: str = ""  # given to the executor's factory as `checkpoint` (a learned head's weights)
+    image_size: int = 0  # given to the factory as `image_size` (its cameras' N x N); 0: the executor's own
 
 
 @dataclass(frozen=True)

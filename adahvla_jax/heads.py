@@ -42,6 +42,8 @@ def world_keywords(cfg, world: World, name: str) -> dict:
         kw.update(load(world.executor_kwargs)(name, cfg))
     if cfg.executor.checkpoint:
         kw["checkpoint"] = cfg.executor.checkpoint
+    if cfg.executor.image_size:
+        kw["image_size"] = cfg.executor.image_size
     return kw
 
 
@@ -72,8 +74,10 @@ def build_executor(cfg, world: World, spec: str) -> Any:
         raise ImportError(f"executor {spec!r}: {target} names nothing importable: {e}") from None
     kwargs = world_keywords(cfg, world, name)
     given = accepted(factory, kwargs)
-    if "checkpoint" in kwargs and "checkpoint" not in given:
-        raise ValueError(f"executor {spec!r}: --checkpoint given, but its factory {target} takes no checkpoint")
+    for key in ("checkpoint", "image_size"):
+        if key in kwargs and key not in given:
+            raise ValueError(f"executor {spec!r}: --{key.replace('_', '-')} given, but its factory {target} "
+                             f"takes no {key}")
     try:
         executor = factory(**given)
     except FileNotFoundError as e:

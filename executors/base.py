@@ -82,7 +82,10 @@ class Executor(Protocol):
       argmax would hide); the segment fails those instances with "executor: non-finite output";
       ``fault_reason``: a host-side reason that replaces that text (executors.chunked);
     - ``vision`` (a ``Vision``): the render cameras it wants; the segment then passes their lit RGB
-      in ``Frames.images`` each tick (and navigation's body velocities in ``Frames.proprio``).
+      in ``Frames.images`` each tick (and navigation's body velocities in ``Frames.proprio``);
+    - ``reads_frames(state, context) -> [B] bool``: the instances whose images the next ``act``
+      reads (executors.chunked: those that infer); the navigation world's C-engine segment then
+      renders only those and gives the others zeros. Without it every instance is rendered.
     """
 
     name: str

@@ -7,7 +7,9 @@ tokens), calls ``policy.infer`` for the whole batch and keeps the chunk [B, K, D
 it takes the chunk's next entry, as openpi's clients do (``replan_every`` entries, then infer
 again). A new query or a refreshed context replans at once. In navigation an entry scores NaVILA's
 mid-level actions and the chosen one lasts its whole number of ticks (``PolicyIO.durations``).
-``infer`` is skipped (``lax.cond``) on the calls that only read the chunk.
+``infer`` is skipped (``lax.cond``) on the calls that only read the chunk, and ``reads_frames``
+tells the segment which instances infer on the next call (a stopped one waits for a new query
+without inferring), so the C engine's segment renders only those.
 
 Faults stay with their instances, as the learned heads' do: a non-finite chunk sets ``fault`` on
 its own instances; a policy whose output has the wrong structure, shape or dtype (or that raises
@@ -156,14 +158,24 @@ class ChunkedExecutor:
             raise TypeError(f"infer returned {type(out).__name__}, not a dict with 'actions'")
         return out["actions"]
 
-    def act(self, state: ChunkState, frames: Frames, query: dict, context: Context, tick=0):
-        io, batch = self.io, state.pos.shape[0]
+    def _plan(self, state: ChunkState, context: Context):
+        """(new query, still stopped, a new entry this call, infer this call), each [B]."""
         new = context.new_query | context.refresh
         stopped = state.stopped & ~new
-        start = (state.remaining <= 0) | new  # a new entry this call
+        start = (state.remaining <= 0) | new
+        n = self.config.replan_every or state.chunk.shape[1]
+        return new, stopped, start, start & ((state.pos >= n) | new) & ~stopped
+
+    def reads_frames(self, state: ChunkState, context: Context):
+        """[B] bool: the instances whose images the next ``act`` reads (those that infer); the
+        segment may leave the others' images unrendered."""
+        replan = self._plan(state, context)[3]
+        return replan if self.fault_reason is None else jnp.zeros_like(replan)
+
+    def act(self, state: ChunkState, frames: Frames, query: dict, context: Context, tick=0):
+        io, batch = self.io, state.pos.shape[0]
+        _, stopped, start, replan = self._plan(state, context)
         k = state.chunk.shape[1]
-        n = self.config.replan_every or k
-        replan = start & ((state.pos >= n) | new)
         if self.fault_reason is None:
             def plan():
                 obs = {c: frames.images[c] for c in self.vision.cameras}

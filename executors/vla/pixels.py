@@ -121,10 +121,14 @@ class PixelPolicy:
     ``observation/image`` (+ ``observation/wrist_image``), ``observation/state`` and ``prompt``;
     ``tokenize`` on the host; the weights in ``params``."""
 
-    def __init__(self, spec: Spec, params=None, meta: dict | None = None, seed: int = 0):
+    def __init__(self, spec: Spec, params=None, meta: dict | None = None, seed: int = 0, image_size=None):
         self.spec, self.meta = spec, meta or {}
         self.name = spec.name if not self.meta.get("digest") else f"{spec.name}@{self.meta['digest'][:12]}"
-        self.cameras, self.image_size, self.replan_every = spec.cameras, spec.size, spec.replan_every
+        # the cameras' size; frames of another size than the network's are resized to it in infer
+        self.image_size = tuple(image_size or spec.size)
+        if len(self.image_size) != 2 or min(self.image_size) < 8:
+            raise ValueError(f"{spec.name}: image_size {image_size!r}; give (width, height), each at least 8 pixels")
+        self.cameras, self.replan_every = spec.cameras, spec.replan_every
         self.module = PixelVLA(spec.horizon, spec.action_dim, spec.channels)
         self.params = self.init_params(seed) if params is None else params
 
@@ -142,17 +146,28 @@ class PixelPolicy:
         return self.module.apply(params, images, state, prompt)
 
     def infer(self, obs: dict) -> dict:
-        images = [obs[f"observation/{c}"] for c in self.spec.cameras]
+        images = [self._fit(obs[f"observation/{c}"]) for c in self.spec.cameras]
         out = self.raw(self.params, images, obs["observation/state"], obs["prompt"])
         if not self.spec.discrete:
             out = out * jnp.asarray(ARM_SCALE)
         return {"actions": out}
 
+    def _fit(self, image):
+        """A camera frame at the network's input size (area-weighted linear resize), as a real VLA's
+        preprocessing resizes its cameras' frames to its own resolution."""
+        w, h = self.spec.size
+        if image.shape[1:3] == (h, w):
+            return image
+        x = jax.image.resize(image.astype(jnp.float32), (image.shape[0], h, w, image.shape[3]), "linear",
+                             antialias=True)
+        return jnp.clip(jnp.round(x), 0, 255).astype(jnp.uint8)
+
     def describe(self) -> dict:
-        return {"checkpoint": self.meta.get("path"), "checkpoint_digest": self.meta.get("digest")}
+        return {"checkpoint": self.meta.get("path"), "checkpoint_digest": self.meta.get("digest"),
+                "input_size": list(self.spec.size), "image_size": list(self.image_size)}
 
 
-def restore(path: Path | str, spec: Spec) -> PixelPolicy:
+def restore(path: Path | str, spec: Spec, image_size=None) -> PixelPolicy:
     """The policy of an orbax checkpoint folder (``checkpoint/`` and ``meta.json`` in ``path``)."""
     import json
 
@@ -173,16 +188,16 @@ def restore(path: Path | str, spec: Spec) -> PixelPolicy:
     spec = replace(spec, size=tuple(shapes["size"]), channels=shapes.get("channels", spec.channels))  # as trained
     params = ocp.StandardCheckpointer().restore(path / "checkpoint")
     meta = {**meta, "path": str(path), "digest": checkpoint_digest(path / "checkpoint")}
-    return PixelPolicy(spec, jax.tree_util.tree_map(jnp.asarray, params), meta)
+    return PixelPolicy(spec, jax.tree_util.tree_map(jnp.asarray, params), meta, image_size=image_size)
 
 
-def navila(checkpoint: str | Path | None = None) -> PixelPolicy:
+def navila(checkpoint: str | Path | None = None, image_size: int | None = None) -> PixelPolicy:
     """The registry's factory (``navila-tiny-pixels``): the shipped checkpoint unless one is given."""
     spec = SPECS["navigation"]
-    return restore(checkpoint or PARAMS / spec.checkpoint, spec)
+    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size and (image_size, image_size))
 
 
-def arena(checkpoint: str | Path | None = None) -> PixelPolicy:
+def arena(checkpoint: str | Path | None = None, image_size: int | None = None) -> PixelPolicy:
     """The registry's factory (``arena-tiny-pixels``): the shipped checkpoint unless one is given."""
     spec = SPECS["tabletop"]
-    return restore(checkpoint or PARAMS / spec.checkpoint, spec)
+    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size and (image_size, image_size))

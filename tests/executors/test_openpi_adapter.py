@@ -120,21 +120,24 @@ def _run(suite, backend, harness="initial", **kw):
 
 
 def _check_pixels(seen, cameras, state_dim, live=2):
-    """Real frames: uint8 at the policy's size, never blank, a lit scene (many colours), the two
-    instances' agent views / head views differ, and every camera's view changes as the robot moves."""
+    """Real frames: uint8 at the policy's size, a lit scene (many colours), the two instances' agent
+    views / head views differ, and every camera's view changes as the robot moves. An instance that
+    does not infer at a call may get a blank image there (the navigation world's C engine renders
+    only what the policy reads), but every instance gets frames."""
     assert seen, "the policy was never called"
     for obs in seen:
         for c in cameras:
             img = obs[f"observation/{c}"]
             assert img.dtype == np.uint8 and img.shape[1:] == (32, 32, 3), (c, img.shape, img.dtype)
-            assert (img[:live].reshape(live, -1).max(1) > 0).all(), f"{c}: a blank image"
         assert obs["observation/state"].shape[1:] == (state_dim,) and obs["observation/state"].dtype == np.float32
         assert obs["prompt"].shape[1:] == (16,) and obs["prompt"].dtype == np.int32
     for c in cameras:
-        frames = np.stack([obs[f"observation/{c}"][:live] for obs in seen])  # [calls, live, H, W, 3]
-        assert max(len(np.unique(f.reshape(-1, 3), axis=0)) for f in frames.reshape(-1, 32, 32, 3)) > 20, \
+        drawn = [[im for im in (obs[f"observation/{c}"][b] for obs in seen) if im.max() > 0] for b in range(live)]
+        assert all(drawn), f"{c}: an instance never got a rendered frame"
+        assert max(len(np.unique(f.reshape(-1, 3), axis=0)) for fs in drawn for f in fs) > 20, \
             f"{c}: never more than a few colours: not a rendered scene"
-        assert np.abs(frames[0].astype(int) - frames[-1]).mean() > 0.5, f"{c}: the view did not change"
+        assert any(len(fs) > 1 and np.abs(fs[0].astype(int) - fs[-1]).mean() > 0.5 for fs in drawn), \
+            f"{c}: the view did not change"
     first = seen[0]["observation/image"]
     assert np.abs(first[0].astype(int) - first[1]).mean() > 2, "two scenes look the same"
 
@@ -185,6 +188,29 @@ def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     # 6 ticks; an entry lasts 1-3 ticks and 2 entries run between infers: a call every 2-6 ticks
     assert 1 <= len(SEEN) <= 6
     _no_recompile("navila-lh", backend, tmp_path, "navigation")
+
+
+def test_navigation_renders_only_the_frames_the_policy_reads(monkeypatch):
+    """The C engine's navigation segment traces an instance's camera only at the ticks where the
+    policy infers for it (ChunkedExecutor.reads_frames); the rollouts are the same as when every
+    instance is rendered every tick."""
+    from adahvla_jax.worlds import vision as V
+    traced, render_c = [], V.render_c
+
+    def counting(rends, fns, lks, physics, state, active):
+        traced.append(int(np.sum(active)))
+        return render_c(rends, fns, lks, physics, state, active)
+    monkeypatch.setattr(V, "render_c", counting)
+    _, some = _run("navila-lh", "mujoco", decisions=4)
+    read = sum(traced)
+    traced.clear()
+    monkeypatch.setattr(programs, "_PROGRAMS", {})  # programs traced without reads_frames
+    monkeypatch.delattr(ChunkedExecutor, "reads_frames")
+    _, every = _run("navila-lh", "mujoco", decisions=4)
+    assert sum(traced) == 2 * 4 * 3, traced  # 2 instances, 4 decisions of 3 ticks
+    assert 0 < read < sum(traced)
+    keep = ("status", "decisions", "metrics")
+    assert [{k: o[k] for k in keep} for o in some] == [{k: o[k] for k in keep} for o in every]
 
 
 @pytest.mark.slow

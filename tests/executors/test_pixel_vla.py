@@ -40,6 +40,36 @@ def test_policy_reads_pixels_state_and_tokens_only(world):
     assert not jnp.allclose(policy.infer(obs2)["actions"], out)
 
 
+def test_frames_of_another_size_are_resized_to_the_trained_input():
+    """--image-size: the cameras render at N x N and the policy resizes to what it was trained at;
+    frames at the trained size pass unchanged, a uniform frame stays that colour."""
+    spec = replace(pixels.SPECS["navigation"], size=(32, 32))
+    small, big = pixels.PixelPolicy(spec, seed=1), pixels.PixelPolicy(spec, seed=1, image_size=(96, 96))
+    assert big.image_size == (96, 96) and small.image_size == (32, 32)
+    state, prompt = jnp.zeros((2, 3)), jnp.asarray(np.stack([pixels.tokenize("go to the door")] * 2))
+    flat = lambda n: jnp.full((2, n, n, 3), 77, jnp.uint8)  # noqa: E731
+    assert (big._fit(flat(96)) == 77).all() and big._fit(flat(96)).shape == (2, 32, 32, 3)
+    np.testing.assert_allclose(big.infer({"observation/image": flat(96), "observation/state": state, "prompt": prompt})
+                               ["actions"], small.infer({"observation/image": flat(32), "observation/state": state,
+                                                         "prompt": prompt})["actions"], rtol=1e-5)
+    rng = np.random.default_rng(0).integers(0, 255, (2, 32, 32, 3)).astype(np.uint8)
+    assert (np.asarray(small._fit(jnp.asarray(rng))) == rng).all()
+    with pytest.raises(ValueError, match="image_size"):
+        pixels.PixelPolicy(spec, image_size=(4, 4))
+
+
+def test_image_size_option_reaches_the_factory_or_fails_clearly():
+    from adahvla_jax.config import EvalConfig, ExecutorConfig
+    from adahvla_jax.heads import build_executor
+    world = get_world("navigation")
+    cfg = EvalConfig(env=EnvConfig(suite="navila-lh"), executor=ExecutorConfig("navila-tiny-pixels", image_size=96))
+    ex = build_executor(cfg, world, "navila-tiny-pixels")
+    assert (ex.vision.width, ex.vision.height) == (96, 96) and ex.describe()["image_size"] == [96, 96]
+    cfg = EvalConfig(env=EnvConfig(suite="navila-lh"), executor=ExecutorConfig("navila-procedural", image_size=96))
+    with pytest.raises(ValueError, match="--image-size given, but its factory"):
+        build_executor(cfg, world, "navila-procedural")
+
+
 def test_missing_checkpoint_names_the_path_and_the_command(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"python -m executors.vla.train --world nav"):
         pixels.navila(tmp_path / "nothing")

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from adahvla_jax.worlds import vision as V
-from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
+from adahvla_jax.worlds.executor_io import ActionSpec, bound, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import (TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only,
                                         frame_and_init_programs)
 from envs_mjx.go2 import constants as C
@@ -119,7 +119,12 @@ def _c_program(env, executor, loco):
     def ctrl(cmd, qpos, qvel):
         TRACES["count"] += 1
         return loco.ctrl(cmd, qpos, qvel)
-    return Programs((jax.jit(act), jax.jit(ctrl), *V.host_programs(rends, TRACES).values()), rends)
+
+    def reads(es, ctx, params):  # which instances' images the next act reads (all without reads_frames)
+        TRACES["count"] += 1
+        ex = bound(executor, params)
+        return ex.reads_frames(es, ctx) if hasattr(ex, "reads_frames") else jnp.ones(ctx.refresh.shape, bool)
+    return Programs((jax.jit(act), jax.jit(ctrl), jax.jit(reads), *V.host_programs(rends, TRACES).values()), rends)
 
 
 class MjxSegment(MjxPlacement):
@@ -141,8 +146,8 @@ class CSegment:
     def __init__(self, env, executor, loco):
         self.env, self.executor, self.loco = env, executor, loco
         progs = cached(_c_program, _program_key, env, executor, loco)
-        (self._act, self._ctrl), self._rends = progs[:2], progs.renderers
-        self._render = dict(zip(self._rends, progs[2:]))  # the C engine's tracers, per camera
+        (self._act, self._ctrl, self._reads), self._rends = progs[:3], progs.renderers
+        self._render = dict(zip(self._rends, progs[3:]))  # the C engine's tracers, per camera
         self.params = place_params(executor)
         self.looks = V.looks(env, self._rends)
 
@@ -154,7 +159,10 @@ class CSegment:
         state, es, (seg, depth, gid) = carry
         actions, poses, fault = [], [], np.zeros(env.batch, bool)
         for t in range(C.TICKS_PER_DECISION):
-            images = V.render_c(self._rends, self._render, self.looks, phys, state, active)
+            images = None
+            if self._rends:  # render what the executor reads this tick
+                reads = np.asarray(active, bool) & np.asarray(self._reads(es, first_tick_only(ctx, t), self.params))
+                images = V.render_c(self._rends, self._render, self.looks, phys, state, reads)
             q, v = (None, None) if images is None else (phys.qpos(state), phys.qvel(state))
             es, action, f = self._act(es, seg, depth, query, first_tick_only(ctx, t), self.params, images, q, v)
             fault |= np.asarray(f)
