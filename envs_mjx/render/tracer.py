@@ -181,13 +181,14 @@ class Renderer:
                     ok = ((ang <= half[:, None] + reach) | (dist <= r)) & (dist - r < self.camera.far)
                     return jnp.where(ok, dist - r, jnp.inf)
                 cand, valid = self._candidates(ids, P, radius, cone, cfg.k)
-            t, n, lp = self._intersect(gtype, origin, dirs, cand, P, R, size)
+            t = self._intersect(gtype, origin, dirs, cand, P, R, size)[0]  # [T, P, k]
             t = jnp.where(valid[:, None, :], t, jnp.inf)
             j = jnp.argmin(t, -1)  # [T, P]
             tb = jnp.take_along_axis(t, j[..., None], -1)[..., 0]
-            pick = lambda x: jnp.take_along_axis(x, j[..., None, None], -2)[..., 0, :]  # noqa: E731
             gb = jnp.take_along_axis(cand, j, -1)
-            one = (tb, pick(n), gb, pick(lp))
+            # the normal and the geom-frame point of each ray's nearest candidate only (k times less)
+            _, n, lp = self._intersect(gtype, origin, dirs[:, :, None], gb[:, :, None], P, R, size)
+            one = (tb, n[:, :, 0], gb, lp[:, :, 0])
             if best is None:
                 best = one
             else:
@@ -197,16 +198,22 @@ class Renderer:
         return best
 
     def _intersect(self, gtype, origin, dirs, cand, P, R, size):
-        """Rays [T, P, 3] against each tile's candidates [T, k]: t [T, P, k], world normals and
-        hit points in the geom frame [T, P, k, 3]."""
+        """Rays against candidates: each tile's ([T, P, 3] rays, [T, k] candidates) or each ray's
+        own ([T, P, 1, 3], [T, P, 1]). t [T, P, k], world normals and hit points in the geom frame
+        [T, P, k, 3]."""
         import jax.numpy as jnp
-        Rc, Pc, sz = R[cand], P[cand], size[cand]  # [T, k, 3, 3], [T, k, 3], [T, k, 3]
-        o_l = jnp.einsum("tki,tkij->tkj", origin - Pc, Rc)[:, None]  # [T, 1, k, 3]
-        d_l = jnp.einsum("tpi,tkij->tpkj", dirs, Rc)  # [T, P, k, 3]
-        t, n_l = G.INTERSECT[gtype](o_l, d_l, sz[:, None])
+        Rc, Pc, sz = R[cand], P[cand], size[cand]  # [T, (P,) k, 3, 3], [T, (P,) k, 3], [T, (P,) k, 3]
+        if cand.ndim == 2:
+            o_l = jnp.einsum("tki,tkij->tkj", origin - Pc, Rc)[:, None]  # [T, 1, k, 3]
+            d_l = jnp.einsum("tpi,tkij->tpkj", dirs, Rc)  # [T, P, k, 3]
+            Rc, sz = Rc[:, None], sz[:, None]
+        else:
+            o_l = jnp.einsum("tpki,tpkij->tpkj", origin - Pc, Rc)
+            d_l = jnp.einsum("tpki,tpkij->tpkj", dirs, Rc)
+        t, n_l = G.INTERSECT[gtype](o_l, d_l, sz)
         if gtype == G.PLANE:  # a box or sphere resting on a plane wins the tie where they touch
             t = t + PLANE_BIAS
-        n = jnp.einsum("tkij,tpkj->tpki", Rc, n_l)
+        n = jnp.sum(Rc * n_l[..., None, :], -1)  # R @ n_l
         return t, n, o_l + jnp.where(jnp.isfinite(t), t, 0.0)[..., None] * d_l
 
     def _texture(self, g, lp, size):
