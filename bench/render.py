@@ -24,7 +24,8 @@ the other, with its default scene (meshes, shadows) and with shadows off.
 IK, physics, the low-resolution ray-cast): once with the stand-in executor (``navila-procedural``,
 ``arena-procedural-high``: no rendered frames) and once per size with a pixel policy (the
 ``navila-tiny-pixels`` / ``arena-tiny-pixels`` network at that size, untrained weights: the same
-arithmetic) that gets a lit RGB frame of each of its cameras every executor tick; env-steps/s
+arithmetic) that gets a lit RGB frame of each of its cameras every executor tick (``every_tick``:
+an evaluation renders only the instances that infer, executors.chunked); env-steps/s
 (physics steps x batch / s) of each against the same batch's physics-only ceiling
 (``rollout_<device>_<backend>.json``).
 
@@ -191,7 +192,8 @@ def rollouts(args, backend: str, path: Path, result: dict) -> None:
             for size in args.size:
                 spec = replace(pixels.SPECS[name], size=(size, size))
                 execs.append((f"{spec.name} {size}x{size}", size,
-                              openpi_executor(pixels.PixelPolicy(spec), load(get_world(name).policy_io))))
+                              openpi_executor(pixels.PixelPolicy(spec), load(get_world(name).policy_io),
+                                              every_tick=True)))
             for label, size, ex in execs:
                 r = {"executor": label, "size": size, **rollout_rate(world, backend, batch, ex, args.repeats)}
                 r["ratio_to_physics"] = r["env_steps_per_s"] / ceiling

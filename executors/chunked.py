@@ -41,6 +41,7 @@ class ChunkConfig:
     keys: tuple  # (v2 key, the policy's key) pairs
     policy: str  # the policy's class, "module:qualname"
     object_id: int = 0  # a policy without ``params`` closes over its weights: a program of its own
+    every_tick: bool = False  # frames for every instance every call (benchmarks), not only where read
 
 
 @struct.dataclass
@@ -57,7 +58,7 @@ class ChunkState:
 
 
 class ChunkedExecutor:
-    def __init__(self, policy, io: PolicyIO, keys: dict = KEYS, name: str | None = None):
+    def __init__(self, policy, io: PolicyIO, keys: dict = KEYS, name: str | None = None, every_tick: bool = False):
         self.policy, self.io, self.world = policy, io, io.world
         self.name = name or getattr(policy, "name", None) or type(policy).__name__
         w, h = getattr(policy, "image_size", (224, 224))
@@ -72,7 +73,7 @@ class ChunkedExecutor:
             raise ValueError(f"policy {self.name!r}: replan_every={n}; give a positive count of chunk entries")
         cls = type(policy)
         self.config = ChunkConfig(io, self.vision, n, tuple(keys.items()), f"{cls.__module__}:{cls.__qualname__}",
-                                  0 if hasattr(policy, "params") else id(policy))
+                                  0 if hasattr(policy, "params") else id(policy), bool(every_tick))
         self.module = getattr(policy, "module", None)
         self.fault_reason: str | None = None
         self._horizon = None
@@ -168,8 +169,10 @@ class ChunkedExecutor:
 
     def reads_frames(self, state: ChunkState, context: Context):
         """[B] bool: the instances whose images the next ``act`` reads (those that infer); the
-        segment may leave the others' images unrendered."""
+        segment may leave the others' images unrendered. All of them with ``every_tick``."""
         replan = self._plan(state, context)[3]
+        if self.config.every_tick:
+            return jnp.ones_like(replan)
         return replan if self.fault_reason is None else jnp.zeros_like(replan)
 
     def act(self, state: ChunkState, frames: Frames, query: dict, context: Context, tick=0):

@@ -28,6 +28,7 @@ def is_policy(obj) -> bool:
     return callable(getattr(obj, "infer", None)) and not callable(getattr(obj, "act", None))
 
 
-def openpi_executor(policy, io: PolicyIO, name: str | None = None) -> ChunkedExecutor:
-    """The executor running ``policy`` (openpi key names) in a world that gives ``io``."""
-    return ChunkedExecutor(policy, io, OPENPI_KEYS, name=name)
+def openpi_executor(policy, io: PolicyIO, name: str | None = None, every_tick: bool = False) -> ChunkedExecutor:
+    """The executor running ``policy`` (openpi key names) in a world that gives ``io``
+    (``every_tick``: its cameras rendered for every instance every call, executors.chunked)."""
+    return ChunkedExecutor(policy, io, OPENPI_KEYS, name=name, every_tick=every_tick)

@@ -8,6 +8,7 @@ docs/executors.md shows the policy below (between the markers); a test checks th
 """
 
 import re
+from functools import partial
 from pathlib import Path
 
 import jax
@@ -204,8 +205,8 @@ def test_navigation_renders_only_the_frames_the_policy_reads(monkeypatch):
     _, some = _run("navila-lh", "mujoco", decisions=4)
     read = sum(traced)
     traced.clear()
-    monkeypatch.setattr(programs, "_PROGRAMS", {})  # programs traced without reads_frames
-    monkeypatch.delattr(ChunkedExecutor, "reads_frames")
+    from executors import openpi
+    monkeypatch.setattr(openpi, "openpi_executor", partial(openpi.openpi_executor, every_tick=True))
     _, every = _run("navila-lh", "mujoco", decisions=4)
     assert sum(traced) == 2 * 4 * 3, traced  # 2 instances, 4 decisions of 3 ticks
     assert 0 < read < sum(traced)
