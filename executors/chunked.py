@@ -160,24 +160,24 @@ class ChunkedExecutor:
         return out["actions"]
 
     def _plan(self, state: ChunkState, context: Context):
-        """(new query, still stopped, a new entry this call, infer this call), each [B]."""
+        """(still stopped, a new entry this call, infer this call), each [B]."""
         new = context.new_query | context.refresh
         stopped = state.stopped & ~new
         start = (state.remaining <= 0) | new
         n = self.config.replan_every or state.chunk.shape[1]
-        return new, stopped, start, start & ((state.pos >= n) | new) & ~stopped
+        return stopped, start, start & ((state.pos >= n) | new) & ~stopped
 
     def reads_frames(self, state: ChunkState, context: Context):
         """[B] bool: the instances whose images the next ``act`` reads (those that infer); the
         segment may leave the others' images unrendered. All of them with ``every_tick``."""
-        replan = self._plan(state, context)[3]
+        replan = self._plan(state, context)[2]
         if self.config.every_tick:
             return jnp.ones_like(replan)
         return replan if self.fault_reason is None else jnp.zeros_like(replan)
 
     def act(self, state: ChunkState, frames: Frames, query: dict, context: Context, tick=0):
         io, batch = self.io, state.pos.shape[0]
-        _, stopped, start, replan = self._plan(state, context)
+        stopped, start, replan = self._plan(state, context)
         k = state.chunk.shape[1]
         if self.fault_reason is None:
             def plan():
