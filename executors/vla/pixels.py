@@ -124,8 +124,9 @@ class PixelPolicy:
     def __init__(self, spec: Spec, params=None, meta: dict | None = None, seed: int = 0, image_size=None):
         self.spec, self.meta = spec, meta or {}
         self.name = spec.name if not self.meta.get("digest") else f"{spec.name}@{self.meta['digest'][:12]}"
-        # the cameras' size; frames of another size than the network's are resized to it in infer
-        self.image_size = tuple(image_size or spec.size)
+        # the cameras' size (N or (width, height)); frames of another size than the network's are
+        # resized to it in infer
+        self.image_size = (image_size,) * 2 if isinstance(image_size, int) else tuple(image_size or spec.size)
         if len(self.image_size) != 2 or min(self.image_size) < 8:
             raise ValueError(f"{spec.name}: image_size {image_size!r}; give (width, height), each at least 8 pixels")
         self.cameras, self.replan_every = spec.cameras, spec.replan_every
@@ -194,10 +195,10 @@ def restore(path: Path | str, spec: Spec, image_size=None) -> PixelPolicy:
 def navila(checkpoint: str | Path | None = None, image_size: int | None = None) -> PixelPolicy:
     """The registry's factory (``navila-tiny-pixels``): the shipped checkpoint unless one is given."""
     spec = SPECS["navigation"]
-    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size and (image_size, image_size))
+    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size)
 
 
 def arena(checkpoint: str | Path | None = None, image_size: int | None = None) -> PixelPolicy:
     """The registry's factory (``arena-tiny-pixels``): the shipped checkpoint unless one is given."""
     spec = SPECS["tabletop"]
-    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size and (image_size, image_size))
+    return restore(checkpoint or PARAMS / spec.checkpoint, spec, image_size)
