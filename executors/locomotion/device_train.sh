@@ -15,12 +15,12 @@ DEVICE_NEEDS="brax:brax jaxopt:jaxopt ml_collections:ml_collections optax:optax 
 RESUME=()
 if [ -d .go2run/checkpoints ]; then cp -r .go2run "$RUN"; RESUME=(--resume); fi
 python3 -m executors.locomotion.train --out "$RUN" "${RESUME[@]}" --time-budget-s "$BUDGET" \
-  --sim-dt 0.004 --num-evals 120 --no-bar
+  --sim-dt 0.004 --num-evals 120 --no-progress
 echo "train rc=$?"
 newest=$(ls -d "$RUN"/checkpoints/run*/[0-9]* 2>/dev/null | sort -V | tail -1)
 (cd "$RUN" && tar czf "$OUT/run.tgz" --exclude ./checkpoints . ${newest:+"${newest#$RUN/}"})
 if [ "$EPISODES" -gt 0 ]; then  # 0: train only
   python3 -m executors.locomotion.evaluate --backend mjx --episodes "$EPISODES" --params "$RUN/params.msgpack" \
-    --chunk "$EPISODES" --no-bar --out "$OUT"
+    --chunk "$EPISODES" --no-progress --out "$OUT"
   echo "eval rc=$?"
 fi

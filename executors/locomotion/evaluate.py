@@ -309,7 +309,7 @@ def main(argv=None) -> int:
     ap.add_argument("--chunk", type=int, default=100,
                     help="episodes per batch (memory: the C engine keeps one 28 MB model per episode)")
     ap.add_argument("--out", type=Path, default=Path("runs/go2_eval"))
-    ap.add_argument("--no-bar", action="store_true", help="no progress bar")
+    ap.add_argument("--no-progress", "--no-bar", dest="no_bar", action="store_true", help="no progress bars")
     ap.add_argument("--fresh", action="store_true",
                     help="ignore chunks kept under OUT/partial/ by an interrupted run with the same settings")
     add_cache_option(ap)

@@ -330,7 +330,7 @@ def main(argv=None) -> int:
                     help="--backend mujoco: randomised models the environments draw from (default 256; --smoke 16)")
     ap.add_argument("--checkpoints", choices=("orbax", "none"), default="orbax",
                     help="none: no orbax checkpoints (where orbax-checkpoint is not installed)")
-    ap.add_argument("--no-bar", action="store_true")
+    ap.add_argument("--no-progress", "--no-bar", dest="no_bar", action="store_true", help="no progress bars")
     add_cache_option(ap)
     ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's policy into the package and exit")
     ap.add_argument("--note", default="", help="with --ship: a line for the training record")

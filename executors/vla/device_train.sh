@@ -13,7 +13,7 @@ for item in $PLAN; do
   world=${item%%:*}; budget=${item#*:}
   echo "== $world: ${budget} s"
   timeout "$budget" python3 -m executors.vla.train --world "$world" --backend mjx --out "/tmp/pixels_$world" \
-    --no-bar "$@"
+    --no-progress "$@"
   echo "$world rc=$?"
   [ -d "/tmp/pixels_$world" ] && tar czf "$OUT/pixels_$world.tgz" -C "/tmp/pixels_$world" .
 done

@@ -314,7 +314,7 @@ def main(argv=None) -> int:
     ap.add_argument("--channels", type=int, default=0, help="first convolution's channels (0: the spec's 32)")
     ap.add_argument("--workers", type=int, default=0, help="processes drawing instances (0: one per core)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-bar", action="store_true")
+    ap.add_argument("--no-progress", "--no-bar", dest="no_bar", action="store_true", help="no progress bars")
     ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's checkpoint into the package and exit")
     args = ap.parse_args(argv)
     world = WORLDS[args.world]

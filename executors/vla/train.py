@@ -182,7 +182,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     ap.add_argument("--dagger", type=int, default=2, help="DAgger rounds after behaviour cloning (0: none)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--no-bar", action="store_true")
+    ap.add_argument("--no-progress", "--no-bar", dest="no_bar", action="store_true", help="no progress bars")
     ap.add_argument("--ship", type=Path, metavar="RUN_DIR", help="copy RUN_DIR's checkpoint into the package and exit")
     args = ap.parse_args(argv)
     if args.ship:

@@ -103,7 +103,7 @@ def test_golden_output():
 
 def _train(out: Path, *args) -> subprocess.CompletedProcess:
     """The training CLI in a fresh process (as a user runs it), cold: no persistent compilation cache."""
-    return subprocess.run([sys.executable, "-m", "executors.locomotion.train", "--smoke", "--no-bar", "--jax-cache", "",
+    return subprocess.run([sys.executable, "-m", "executors.locomotion.train", "--smoke", "--no-progress", "--jax-cache", "",
                            "--out", str(out), *args], cwd=ROOT, env={**os.environ, "JAX_PLATFORMS": "cpu"},
                           capture_output=True, text=True, timeout=600)
 
@@ -181,7 +181,7 @@ def test_training_without_checkpoints_passes_no_checkpoint_path(tmp_path, monkey
 def test_evaluate_both_backends_agree_on_a_short_horizon(tmp_path):
     from executors.locomotion import evaluate
     assert evaluate.main(["--backend", "both", "--episodes", "2", "--seconds", "1", "--out", str(tmp_path),
-                          "--no-bar", "--jax-cache", ""]) == 0
+                          "--no-progress", "--jax-cache", ""]) == 0
     r = {b: json.loads((tmp_path / f"eval_{b}.json").read_text()) for b in ("mjx", "mujoco")}
     for b in r.values():
         assert b["episodes"] == 2 and b["falls"] == 0 and b["steps_per_episode"] == 50

@@ -44,7 +44,7 @@ def test_training_entry_point_writes_a_loadable_checkpoint(tmp_path, monkeypatch
     monkeypatch.setattr(train, "collect", recording)
     out = tmp_path / "run"
     assert train.main(["--out", str(out), "--instances", "1", "--demo-steps", "40", "--steps", "20",
-                       "--hidden", "16", "--dagger", "1", "--no-bar"]) == 0
+                       "--hidden", "16", "--dagger", "1", "--no-progress"]) == 0
     ex = head.load(out)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["hidden"] == [16] and meta["demonstrations"]["instances"] == 1
