@@ -42,15 +42,31 @@ def parse_camera(text: str) -> tuple[int, int]:
     return w, h
 
 
-def check_out(out: Path | None) -> None:
-    """An output folder we can write to, checked before any rollout runs."""
+def parse_seeds(text: str) -> tuple:
+    """``0,1,2`` or ``0-2`` (or a mix): distinct seeds in the order given."""
+    out = []
+    try:
+        for part in filter(None, (p.strip() for p in text.split(","))):
+            lo, _, hi = part.partition("-") if not part.startswith("-") else (part, "", "")
+            out += list(range(int(lo), int(hi) + 1)) if hi else [int(lo)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--seeds takes integers like 0,1,2 or 0-2, got {text!r}") from None
+    if not out or len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"--seeds needs distinct seeds, got {text!r}")
+    return tuple(out)
+
+
+def check_out(out) -> Path | None:
+    """The output folder as a Path, checked before any rollout runs: one line naming the bad input
+    for an empty name, a file, a folder under a file, or one we cannot write to."""
+    from adahvla_jax.outdir import check_out_dir
     if out is None:
-        return
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is an existing file; give a folder")
+        return None
+    out = check_out_dir(out)
     probe = out if out.exists() else next((p for p in out.parents if p.exists()), Path("."))
     if not os.access(probe, os.W_OK):
         raise ValueError(f"--out {out}: {probe} is not writable")
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,8 +82,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="initial, single-vla, or a path to a harness revision .py file")
     ap.add_argument("--ablate", default="", help="comma list of runtime ablations: no-task-plan, "
                     "no-buffer-reset, no-recover, no-completion, compact-context")
-    ap.add_argument("--repeats", type=positive_int, default=3, help="repeats per instance (different seeds)")
+    ap.add_argument("--repeats", type=positive_int, default=3,
+                    help="draws per instance and seed: each repeat is an independent draw of the reasoner's "
+                         "misjudgements, executor and physics noise (default 3)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=parse_seeds, default=(), metavar="S,S,...",
+                    help="several seeds in one batch, each at --repeats (e.g. 0,1,2 or 0-2); overrides --seed")
     ap.add_argument("--body", choices=("base", "go2"), default="base",
                     help="navigation: base, the trunk on planar joints (fast); go2, the legged Menagerie Go2")
     ap.add_argument("--locomotion", default="",
@@ -90,6 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--reasoner-timeout", type=float, default=60.0, help="seconds per reasoner HTTP attempt")
     ap.add_argument("--reasoner-retries", type=int, default=2, help="further attempts after a failed one "
                     "(none after HTTP 400/401/403/404)")
+    add_spend_option(ap)
     ap.add_argument("--limit", type=int, default=0, help="only the first N instances of the split")
     ap.add_argument("--max-decisions", type=positive_int, default=128, help="cap on decisions per episode")
     ap.add_argument("--camera", type=parse_camera, default=(0, 0),
@@ -98,7 +119,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sandbox", choices=("auto", "bwrap", "weak"), default="auto",
                     help="harness worker isolation: bwrap where it can start (auto), bwrap or fail, or the "
                          "weaker in-process limits (README: Write a harness revision)")
-    ap.add_argument("--out", type=Path, default=None, help="output folder (results.json, evidence/)")
+    ap.add_argument("--out", default=None, help="output folder (results.json, evidence/)")
     ap.add_argument("--coordinator", default=None, help="multi-host: coordinator address host:port")
     ap.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     ap.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
@@ -116,11 +137,33 @@ def add_processes_option(ap) -> None:
                          "(navigation), else one; the table top's differ in the last digits when split)")
 
 
-def add_evidence_frames_option(ap) -> None:
+def add_evidence_frames_option(ap, levels=("none", "decisions", "frames")) -> None:
+    ap.add_argument("--evidence", choices=levels, default="frames",
+                    help="how much per-rollout evidence to write (adahvla_jax.evidence): frames (default: every "
+                         "decision with its frame, a repeated frame stored once; ~50-100 kB a rollout on a CPU), "
+                         "decisions (no frames: about a third of that)" + (", none" if "none" in levels else ""))
     ap.add_argument("--evidence-frames", choices=("raycast", "rendered"), default="",
                     help="the evidence files' (and report.html's) frames: the low-resolution ray-cast boundary view, "
                          "or lit RGB from the renderer at the reasoner's 320x240 (default: rendered where JAX has "
                          "an accelerator, raycast on a CPU, where a frame costs 0.2-0.4 s)")
+
+
+def add_spend_option(ap) -> None:
+    ap.add_argument("--max-tokens-total", type=int, default=2_000_000, metavar="N",
+                    help="one spend cap over every LLM/VLM call of the run, the reasoner's and the adaptation "
+                         "agents' together, checked before each call (default 2000000; 0: no cap). The reasoner "
+                         "reaching it stops the run with one line; an agent reaching it abstains")
+
+
+def spend_budget(args):
+    """The run's one TokenBudget (harness.llm), from --max-tokens-total."""
+    from harness.llm import TokenBudget
+    return TokenBudget(args.max_tokens_total or None)
+
+
+def fatal_line(e) -> str:
+    """A dead reasoner's one line (exit 2)."""
+    return f"error: {e}"
 
 
 def add_reasoner_options(ap) -> None:
@@ -148,9 +191,11 @@ def config_from_args(args, process: int = 0, processes: int = 1):
                               reasoner=args.reasoner, reasoner_error=args.reasoner_error,
                               reasoner_skill=args.reasoner_skill, base_url=args.base_url, model=args.model,
                               reasoner_timeout=args.reasoner_timeout, reasoner_retries=args.reasoner_retries),
-        rollout=RolloutConfig(repeats=args.repeats, seed=args.seed, decision_timeout_s=args.decision_timeout,
+        rollout=RolloutConfig(repeats=args.repeats, seed=args.seeds[0] if args.seeds else args.seed, seeds=args.seeds,
+                              decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions, sandbox=args.sandbox,
-                              local_processes=args.local_processes, evidence_frames=args.evidence_frames),
+                              local_processes=args.local_processes, evidence_frames=args.evidence_frames,
+                              evidence=args.evidence),
         split=args.split, limit=args.limit, process=process, processes=processes)
 
 
@@ -162,19 +207,32 @@ def register_worlds(specs) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    try:
+        return _main(args)
+    except KeyboardInterrupt:  # also during start-up (imports, JAX), before anything is written
+        print(f"\ninterrupted: nothing of this evaluation was kept{f' in {args.out}' if args.out else ''}; "
+              "run the same command again to start it over", file=sys.stderr)
+        return 130
+
+
+def _main(args) -> int:
     from envs_mjx.jax_setup import compilation_cache, prepare_jax
     prepare_jax()
     compilation_cache(args.jax_cache)
-    from adahvla_jax.evaluate import evaluate
+    from adahvla_jax.evaluate import evaluate, make_reasoner
     from adahvla_jax.sharding import initialize_distributed
     from adahvla_jax.summary import print_table
+    from harness.api import ReasonerFatal
+    from harness.llm import share_budget
     try:
         register_worlds(args.world)
-        check_out(args.out)
+        args.out = check_out(args.out)
         process, processes = initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-        results = evaluate(config_from_args(args, process, processes), args.out,
-                           api_key=os.environ.get(args.api_key_env), show_progress=not args.no_progress)
-    except (ValueError, FileNotFoundError, ImportError, AttributeError) as e:
+        cfg = config_from_args(args, process, processes)
+        reasoner = make_reasoner(cfg, api_key=os.environ.get(args.api_key_env))
+        share_budget(spend_budget(args), reasoner)
+        results = evaluate(cfg, args.out, show_progress=not args.no_progress, reasoner=reasoner)
+    except (ValueError, FileNotFoundError, ImportError, AttributeError, ReasonerFatal) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print_table(results)

@@ -46,8 +46,9 @@ class HarnessConfig:
 
 @dataclass(frozen=True)
 class RolloutConfig:
-    repeats: int = 3
+    repeats: int = 3  # draws per seed: a repeat is as independent a draw as another seed (engine.Item)
     seed: int = 0
+    seeds: tuple = ()  # several seeds in one batch (each at `repeats`); () = (seed,)
     max_decisions: int = 128
     max_seconds: float = 180.0
     decision_timeout_s: float = 10.0
@@ -63,6 +64,11 @@ class RolloutConfig:
     # the evidence files' frames: "raycast" (the boundary view) or "rendered" (lit RGB at the reasoner's
     # 320x240); "" = rendered where JAX has an accelerator, raycast on a CPU (engine.default_evidence_frames)
     evidence_frames: str = ""
+    evidence: str = "frames"  # how much evidence is written: none | decisions | frames (adahvla_jax.evidence)
+
+    def draws(self) -> list[tuple[int, int]]:
+        """Every rollout's (seed, repeat) per instance, in batch order."""
+        return [(s, r) for s in (self.seeds or (self.seed,)) for r in range(self.repeats)]
 
 
 @dataclass(frozen=True)

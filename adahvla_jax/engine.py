@@ -19,11 +19,12 @@ from typing import Any
 import jax
 import numpy as np
 
+from adahvla_jax.attribution import SHADOW, Shadows
 from adahvla_jax.evidence import EvidenceLog
 from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
 from envs_mjx.render.cameras import REASONER_SIZE
 from executors.base import Context
-from harness.api import ReasonerError, Task
+from harness.api import ReasonerError, ReasonerFatal, Task
 from harness.reasoners.base import is_privileged
 from harness.reasoners.schema import validate_reply
 from harness.sandbox import HarnessPool
@@ -41,8 +42,11 @@ def default_evidence_frames() -> str:
 
 @dataclass
 class Item:
-    """One rollout: a harness revision (by digest) on one instance, one repeat. ``seed`` and
-    ``reasoner`` override the batch's for this rollout (several restarts share one batch)."""
+    """One rollout: a harness revision (by digest) on one instance, one draw (seed, repeat): the
+    draw keys every stochastic source that is not part of the instance (physics, executor, the
+    reasoner's misjudgements), so two draws are independent and one draw replays exactly. ``seed``
+    (None: the config's) and ``reasoner`` override the batch's for this rollout (several seeds or
+    restarts share one batch)."""
 
     key: str
     digest: str
@@ -51,6 +55,7 @@ class Item:
     options: dict = field(default_factory=dict)
     seed: int | None = None
     reasoner: Any = None
+    shadow: str | None = None  # a parent revision's digest, stepped beside it (adahvla_jax.attribution)
 
 
 @dataclass
@@ -59,6 +64,7 @@ class Outcome:
     digest: str
     instance_id: str
     repeat: int
+    seed: int = 0  # with repeat, the draw (adahvla_jax.stats)
     status: str = "running"  # completed | timeout | failed
     reason: str = ""
     decisions: int = 0
@@ -66,6 +72,7 @@ class Outcome:
     goals_reached: int = 0
     metrics: dict = field(default_factory=dict)
     reasoner_unavailable: int = 0  # asks the reasoner could not answer (ReasonerError from the backend)
+    divergence: dict | None = None  # with a shadow parent: where the decisions first differed (attribution)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -82,6 +89,9 @@ class Reasoners:
         self.backends = backend if isinstance(backend, list) else [backend] * len(keys)
         self.frames, self.truth, self.keys, self.index, self.render = frames, truth, keys, index, render
         self.unavailable = [[0, ""] for _ in keys]  # per instance: failed asks, the last reason
+        self.asked: dict = {}  # call key -> [(kind, frames, payload)]: recorded only for keys in `record`
+        self.record: set = set()
+        self.fatal: ReasonerFatal | None = None  # the backend cannot answer anyone (401, 404, the cap): stop the batch
         self._lock = threading.Lock()  # asks are served from a thread pool
 
     def __call__(self, key: str, kind: str, payload: dict) -> dict:
@@ -94,6 +104,10 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
+        if key in self.record:  # a shadowed child or its shadow: attribution compares what they ask
+            import json
+            with self._lock:
+                self.asked.setdefault(key, []).append((kind, list(refs), json.dumps(payload, sort_keys=True, default=str)))
         backend = self.backends[b]
         size = wants_rendered_frames(backend)
         if size is not None and self.render is not None:
@@ -104,7 +118,12 @@ class Reasoners:
                 reply = backend.answer(kind, payload, views, self.keys[b], truth=self.truth[b])
             else:  # what the harness chose to show, and nothing of the instance or the true pose
                 reply = backend.answer(kind, payload, [replace(v, pose=None) for v in views], self.keys[b])
+        except ReasonerFatal as e:
+            self.fatal = e
+            raise
         except ReasonerError as e:  # the harness sees it as "reasoner unavailable"; the outcome counts it
+            if key.endswith(SHADOW):  # a shadow parent's ask: the child's outcome counts its own only
+                raise
             with self._lock:
                 self.unavailable[b][0] += 1
                 self.unavailable[b][1] = str(e)[:300]
@@ -133,24 +152,28 @@ class Batch:
 
     def __init__(self, items: list[Item], suite: dict, env_config, executor, revisions: dict,
                  reasoner, config, evidence: EvidenceLog | None = None):
+        items = [it if it.seed is not None else replace(it, seed=config.seed) for it in items]
         self.items, self.executor, self.evidence, self.config = items, executor, evidence, config
         self.timing: dict[str, float] = defaultdict(float)  # seconds by part of the loop (results["timing"])
         t0 = time.perf_counter()
         B = self.B = len(items)
         self.pads = items[-1:] * padding(env_config.backend, B)  # never active: see padding()
         self.world = make_world(suite, env_config, [it.instance for it in items + self.pads], executor)
-        seeds = np.array([config.seed if it.seed is None else it.seed for it in items + self.pads], np.uint32)
+        seeds = np.array([it.seed for it in items + self.pads], np.uint32)
         keys = jax.vmap(lambda s, i: jax.random.fold_in(jax.random.PRNGKey(s), i))(
             seeds, np.array([hash_seed(it.instance["id"], it.repeat) for it in items + self.pads], np.uint32))
         self.carry = self.world.init(keys)
-        self.outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat) for it in items]
+        self.outcomes = [Outcome(it.key, it.digest, it.instance["id"], it.repeat, it.seed) for it in items]
         self.frames: list[dict] = [{} for _ in items]
         backends = [reasoner if it.reasoner is None else it.reasoner for it in items]
         truth = [self.world.truth(b) if is_privileged(backends[b]) else None for b in range(B)]
         rendered = getattr(self.world, "rendered", None)  # a world without a renderer keeps its ray-cast
         render = rendered.render if rendered is not None else None
-        self.serve = Reasoners(backends, self.frames, truth, [f"{it.instance['id']}/r{it.repeat}" for it in items],
-                               {it.key: b for b, it in enumerate(items)}, render)
+        self.shadows = Shadows(items)  # shadow parents ask about the same frames at the same draw
+        self.serve = Reasoners(backends, self.frames, truth, [draw_key(it) for it in items],
+                               {**{it.key: b for b, it in enumerate(items)},
+                                **{k: b for b, k in self.shadows.keys.items()}}, render)
+        self.serve.record = {k for b, s in self.shadows.keys.items() for k in (s, items[b].key)}
         # evidence frames: the boundary view (the ray-cast), or lit RGB at the reasoner's size
         kind = config.evidence_frames or default_evidence_frames()
         self.evidence_render = render if evidence is not None and kind == "rendered" else None
@@ -177,20 +200,30 @@ class Batch:
         finally:
             self.timing[part] += time.perf_counter() - t
 
-    def encode(self, text: str) -> dict:
+    def encode(self, text: str, digest: str | None = None) -> dict:
+        """The executor's encoding of a query, cached; the time it takes counts in the wall share of
+        the candidate whose query it is (the parsing is linear and capped; this bounds it per candidate)."""
         if text not in self._encoded:
+            t = time.perf_counter()
             self._encoded[text] = self.executor.encode(text)
+            if digest is not None:
+                self.pool.charge(digest, time.perf_counter() - t)
         return self._encoded[text]
 
     def fail(self, b: int, status: str, reason: str) -> None:
         self.active[b] = False
+        self.shadows.stop(b)
         self.outcomes[b].status, self.outcomes[b].reason = status, reason
 
     def reset(self, suite_version: str) -> None:
         with self.clock("harness (workers, reasoner)"):
-            res = self.pool.reset([(it.key, it.digest, Task(it.instance["id"], it.instance["instruction"],
-                                                            suite_version, dict(it.options))) for it in self.items],
-                                  self.serve)
+            tasks = {b: Task(it.instance["id"], it.instance["instruction"], suite_version, dict(it.options))
+                     for b, it in enumerate(self.items)}
+            res = self.pool.reset([(it.key, it.digest, tasks[b]) for b, it in enumerate(self.items)]
+                                  + self.shadows.resets(tasks), self.serve)
+        if self.serve.fatal is not None:
+            raise self.serve.fatal
+        self.shadows.on_reset(res)
         for b, it in enumerate(self.items):
             r = res[it.key]
             if r.ok:
@@ -204,13 +237,18 @@ class Batch:
         live = np.flatnonzero(self.active)
         with self.clock("frames (boundary views)"):
             views = self.world.views(R, t, live)
-        steps = []
+        steps, observed = [], {}
         for b in live:
             self.frames[b][R] = views[b]
             it = self.items[b]
-            steps.append((it.key, it.digest, self.state[it.key], self.world.observation(b, views[b])))
+            observed[b] = self.world.observation(b, views[b])
+            steps.append((it.key, it.digest, self.state[it.key], observed[b]))
+        steps += self.shadows.steps(observed)
         with self.clock("harness (workers, reasoner)"):
             results = self.pool.step(steps, self.serve) if steps else {}
+        if self.serve.fatal is not None:
+            raise self.serve.fatal
+        asks, self.serve.asked = self.serve.asked, {}
         shown = {b: views[b].rgb for b in live}  # the evidence's frames
         if self.evidence_render is not None:
             with self.clock("evidence"):
@@ -226,18 +264,20 @@ class Batch:
                 else:
                     self.state[it.key] = r.state
                     h = r.handoff
+                    self.shadows.compare(b, R, h, results, asks)
                     if self.evidence is not None:
                         with self.clock("evidence"):
                             self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h)
                     if h["stop"]:
                         self.declared[b] = True
                         self.active[b] = False
+                        self.shadows.stop(b)
                         self.outcomes[b].status = "completed"
                     text = h["query"]
                     refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
                     new_query[b] = text != self.prev_query[b]
                     self.prev_query[b] = text
-            queries.append(self.encode(text))
+            queries.append(self.encode(text, it.digest))
         queries += [self.encode("")] * len(self.pads)
         query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
         self._pending = (query, Context(refresh=refresh, new_query=new_query, n_frames=n_frames))
@@ -275,6 +315,7 @@ class Batch:
         for b, o in enumerate(self.outcomes):
             o.metrics, o.goals_reached, path = self.world.outcome(b, bool(self.declared[b]), o.status == "failed")
             self.serve.note_unavailable(b, o)
+            o.divergence = self.shadows.outcome(b)
             if self.evidence is not None:
                 with self.clock("evidence"):
                     self.evidence.outcome(b, o.to_json(), path)
@@ -326,6 +367,12 @@ def padding(backend: str, B: int) -> int:
     if jax.default_backend() == "cpu":
         return 0
     return max(16, 1 << (B - 1).bit_length()) - B
+
+
+def draw_key(it: Item) -> str:
+    """The rollout's name for its reasoner: a stand-in draws its misjudgements from it, so repeats
+    and seeds of one instance err independently and the same view within a rollout errs alike."""
+    return f"{it.instance['id']}/s{it.seed}/r{it.repeat}"
 
 
 def hash_seed(instance_id: str, repeat: int) -> int:

@@ -2,10 +2,21 @@
 what the VLA did, where the robot went, and which harness source (digest) produced it.
 
 One msgpack file per rollout under ``<out>/evidence/``; read back with :func:`read`.
+
+Size. A rollout's file is about 50-100 kB on a CPU (the 40x30 ray-cast frames upscaled, JPEG
+about 1 kB each) and up to 1-2 MB with the 320x240 rendered frames of an accelerator run; the frames
+are two thirds of it on a CPU and nearly all of it when rendered. ``level`` bounds it
+(``--evidence``): ``frames`` (the default) keeps every decision's frame, but a frame identical to the
+rollout's previous one (a stalled robot, a still table) is stored once and referenced
+(``frame_same_as``: about a fifth of the frames of a navigation run); ``decisions`` keeps the
+decisions, poses and actions without frames (about a third of the bytes; what the adaptation agents
+read); ``none`` writes no evidence (evaluate only: adaptation reads the decisions). No level changes
+a rollout: the evidence is written after the decisions are made.
 """
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -15,7 +26,9 @@ import numpy as np
 
 
 def jpeg(rgb: np.ndarray, quality: int = 90) -> bytes:
-    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    # optimized Huffman tables: the same pixels decoded, a third fewer bytes on the small ray-cast frames
+    ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR),
+                           [cv2.IMWRITE_JPEG_QUALITY, quality, cv2.IMWRITE_JPEG_OPTIMIZE, 1])
     if not ok:
         raise ValueError("JPEG encoding failed")
     return buf.tobytes()
@@ -25,11 +38,23 @@ def safe_name(key: str) -> str:
     return re.sub(r"[^A-Za-z0-9._-]+", "_", key)
 
 
+LEVELS = ("none", "decisions", "frames")
+
+
+def check_level(level: str, allowed=LEVELS) -> str:
+    if level not in allowed:
+        raise ValueError(f"unknown --evidence level {level!r}; known here: {', '.join(allowed)}")
+    return level
+
+
 class EvidenceLog:
     """Evidence of a batch; ``out`` is one folder, or one folder per item (a batch holding several
-    candidates writes each candidate's rollouts under its own folder)."""
+    candidates writes each candidate's rollouts under its own folder). ``level``: see the module doc
+    (``none`` is the caller's: it makes no log)."""
 
-    def __init__(self, out, items):
+    def __init__(self, out, items, level: str = "frames"):
+        self.frames = check_level(level, ("decisions", "frames")) == "frames"
+        self._last: dict = {}  # b -> (R, rgb) of the rollout's latest stored frame
         outs = list(out) if isinstance(out, (list, tuple)) else [out] * len(items)
         self.dirs = [Path(o) / "evidence" for o in outs]
         for d in set(self.dirs):
@@ -38,8 +63,16 @@ class EvidenceLog:
         self.records = [dict() for _ in items]  # R_i -> record
 
     def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict) -> None:
-        self.records[b][R] = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose],
-                              "frame_jpeg": jpeg(rgb), "handoff": handoff}
+        rec = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose], "handoff": handoff}
+        if self.frames:
+            rgb = np.asarray(rgb)
+            last = self._last.get(b)
+            if last is not None and last[1].shape == rgb.shape and np.array_equal(last[1], rgb):
+                rec["frame_same_as"] = last[0]  # read() puts the bytes back
+            else:
+                rec["frame_jpeg"] = jpeg(rgb)
+                self._last[b] = (R, rgb.copy())
+        self.records[b][R] = rec
 
     def segment(self, b: int, R: int, actions: list[str], poses: np.ndarray) -> None:
         rec = self.records[b].setdefault(R, {"R": R})
@@ -49,15 +82,28 @@ class EvidenceLog:
     def outcome(self, b: int, outcome: dict, path: np.ndarray) -> None:
         it = self.items[b]
         doc = {"key": it.key, "harness_digest": it.digest, "instance": it.instance["id"],
-               "repeat": it.repeat, "outcome": outcome,
+               "repeat": it.repeat, "seed": outcome.get("seed"), "outcome": outcome,
                "path": np.round(np.asarray(path, float), 4).tolist(),
                "records": [self.records[b][r] for r in sorted(self.records[b])]}
-        (self.dirs[b] / f"{safe_name(it.key)}.msgpack").write_bytes(msgpack.packb(doc, use_bin_type=True))
+        path = self.dirs[b] / f"{safe_name(it.key)}.msgpack"
+        tmp = path.with_name(path.name + ".tmp")  # a new file: never a torn one, never through a hard link
+        tmp.write_bytes(msgpack.packb(doc, use_bin_type=True))
+        os.replace(tmp, path)
         self.records[b] = {}
+        self._last.pop(b, None)
 
 
 def read(path: Path | str) -> dict:
-    return msgpack.unpackb(Path(path).read_bytes(), raw=False)
+    """One rollout's evidence; a repeated frame's record gets its bytes back (``frame_jpeg``)."""
+    doc = msgpack.unpackb(Path(path).read_bytes(), raw=False)
+    if not isinstance(doc, dict) or not isinstance(doc.get("records"), list):
+        return doc  # not a rollout's evidence: the caller says so
+    by_r = {r.get("R"): r for r in doc.get("records", [])}
+    for r in doc.get("records", []):
+        src = by_r.get(r.get("frame_same_as"))
+        if "frame_jpeg" not in r and src is not None and "frame_jpeg" in src:
+            r["frame_jpeg"] = src["frame_jpeg"]
+    return doc
 
 
 def sample(doc: dict, n: int = 6) -> list[dict]:
@@ -79,15 +125,38 @@ def contact_sheet(doc: dict, n: int = 6, cols: int = 3) -> np.ndarray:
 
 def main(argv=None) -> int:
     """``python -m adahvla_jax.evidence ROLLOUT.msgpack --out sheet.png [--n 6]``: a rollout's frames
-    (the format by the suffix: .png, .jpg)."""
+    (the format by the suffix: .png, .jpg). Every error is one line (exit 2)."""
     import argparse
+    import sys
     ap = argparse.ArgumentParser(prog="python -m adahvla_jax.evidence", description=main.__doc__)
     ap.add_argument("rollout", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=6)
     args = ap.parse_args(argv)
-    if not cv2.imwrite(str(args.out), cv2.cvtColor(contact_sheet(read(args.rollout), args.n), cv2.COLOR_RGB2BGR)):
-        raise SystemExit(f"error: could not write {args.out}")
+
+    def fail(msg: str) -> int:
+        print(f"error: {msg}", file=sys.stderr)
+        return 2
+    if args.n < 1:
+        return fail(f"--n must be at least 1, got {args.n}")
+    if not args.rollout.is_file():
+        return fail(f"{args.rollout}: no such file")
+    try:
+        doc = read(args.rollout)
+    except Exception as e:  # noqa: BLE001 - msgpack raises several kinds for a file that is not evidence
+        return fail(f"{args.rollout} is not an evidence file (msgpack): {type(e).__name__}: {e}")
+    if not isinstance(doc, dict) or not isinstance(doc.get("records"), list):
+        return fail(f"{args.rollout} is msgpack but not a rollout's evidence (no records)")
+    if not any("frame_jpeg" in r for r in doc["records"] if isinstance(r, dict)):
+        return fail(f"{args.rollout} holds no frames (written at --evidence decisions?)")
+    if args.out.suffix.lower() not in (".png", ".jpg", ".jpeg"):
+        return fail(f"--out {args.out}: name a .png or .jpg file")
+    try:
+        ok = cv2.imwrite(str(args.out), cv2.cvtColor(contact_sheet(doc, args.n), cv2.COLOR_RGB2BGR))
+    except cv2.error as e:
+        return fail(f"could not write {args.out}: {str(e).strip().splitlines()[-1]}")
+    if not ok:
+        return fail(f"could not write {args.out}")
     print(args.out)
     return 0
 

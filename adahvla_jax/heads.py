@@ -10,9 +10,14 @@ with the world's keywords that its signature names (all of them where it takes `
 - ``checkpoint``: the ``--checkpoint`` path, only when one is given (a factory that names no
   ``checkpoint`` then gets an error).
 
-A factory may also return an openpi-style policy object (``infer(obs) -> {"actions": ...}`` and
-``tokenize``; executors.openpi): it is wrapped for the world's ``policy_io`` (interface v2, chunks
-executed with replanning: executors.chunked).
+A factory may also return a policy object (``infer(obs) -> {"actions": ...}``; executors.openpi):
+one in openpi's own convention (per example, ``prompt`` a string, no ``tokenize``) is called on
+the host; one with ``tokenize`` (interface v2) is traced. Either is wrapped for the world's
+``policy_io``, its chunks executed with replanning (executors.chunked).
+
+A learned head with ``check_load()`` (executors.flax_head, executors.flax_arm_head) is checked
+here, before the first segment: its module initialised on dummy inputs of the declared shape, the
+checkpoint's tree compared with it, one apply run (executors.weights.check_head).
 
 Anything that goes wrong while loading is one error naming the executor (and the path, where one
 is at fault): ValueError, FileNotFoundError or ImportError, what the CLI reports in a line.
@@ -97,10 +102,6 @@ def wrap_policy(policy, world: World, spec: str):
     if not world.policy_io:
         raise ValueError(f"executor {spec!r} is a policy object (infer -> actions), but the {world.name} world "
                          "declares no policy_io (executors.base.PolicyIO) to run it with")
-    for m in ("tokenize",):
-        if not callable(getattr(policy, m, None)):
-            raise ValueError(f"executor {spec!r}: its policy object {type(policy).__name__} has no {m}(text) "
-                             "(its own tokenizer: text -> int tokens [L], one length for every text)")
     try:
         return openpi_executor(policy, load(world.policy_io), name=getattr(policy, "name", None) or spec)
     except ValueError as e:
@@ -117,6 +118,11 @@ def check_executor(executor, spec: str, world: World, cfg) -> None:
     if made_for is not None and made_for != world.name:
         raise ValueError(f"executor {spec!r} is a {made_for} executor; suite {cfg.env.suite} is of the "
                          f"{world.name} world")
+    if callable(getattr(executor, "check_load", None)):
+        try:
+            executor.check_load()
+        except ValueError as e:
+            raise ValueError(f"executor {spec!r}: {e}") from None
     c = getattr(executor, "config", None)
     if hasattr(c, "width") and hasattr(c, "height") and (c.width, c.height) != (cfg.env.width, cfg.env.height):
         raise ValueError(f"executor {spec!r} was built for a {c.width}x{c.height} camera, but the world's camera "

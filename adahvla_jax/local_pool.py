@@ -68,7 +68,7 @@ def _run_share(blob: bytes):
     from adahvla_jax.worlds import register_world
     token, world, items, suite, env_config, executor, revisions, reasoner, rollout, dirs = pickle.loads(blob)
     register_world(world)  # a world registered at run time in the caller (module:attr or a test's)
-    evidence = EvidenceLog(dirs, items) if dirs else None
+    evidence = EvidenceLog(dirs, items, getattr(rollout, "evidence", "frames")) if dirs else None
     return run_batch(items, suite, env_config, executor, revisions, reasoner, rollout, evidence,
                      lambda R, n: _worker_progress.put((token, R, n)))
 
@@ -110,7 +110,7 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
     def here(idx, progress=None, timing=None, nthread=threads):  # a share rolled out in this process
         mine = [items[i] for i in idx]
         return run_batch(mine, suite, replace(env_config, nthread=nthread), executor, revisions, reasoner, rollout,
-                         EvidenceLog([dirs[i] for i in idx], mine) if dirs else None, progress, timing)
+                         EvidenceLog([dirs[i] for i in idx], mine, getattr(rollout, "evidence", "frames")) if dirs else None, progress, timing)
     parts = [list(range(k, len(items), n)) for k in range(n)]  # interleaved: the shares' lengths alike
     _batches += 1
     try:  # everything a share needs, or run unsplit (a world or executor that cannot travel)

@@ -13,7 +13,9 @@ from typing import Any
 
 from adahvla_jax.worlds import World, load, unknown, worlds
 
-EXECUTORS: dict[str, str] = {}  # user registrations; the worlds' own executors are looked up there
+EXECUTORS: dict[str, str] = {  # user registrations; the worlds' own executors are looked up there
+    "openpi-remote": "executors.openpi_remote:make",  # any world: a policy served over openpi's protocol
+}
 
 
 def register_executor(name: str, target: str) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from adapt.analysis import observe
 from adapt.edit_space import space
-from adapt.search_agents import proposal
+from adapt.search_agents import offers_of, proposal
 
 
 def _rng(*key) -> np.random.Generator:
@@ -40,11 +40,11 @@ class _SpaceSearch:
     def analyse(self, evidence_dir, tried, memory):
         obs = observe(evidence_dir)  # only for the record: nothing below reads the signatures
         return {"signature": obs["signature"], "signature_counts": obs["signature_counts"], "hypotheses": [],
-                "tried": sorted(tried)}
+                "tried": sorted(tried), "offers": offers_of(evidence_dir)}
 
     def revise(self, source: str, analysis: dict, parent: dict):
         tried = set(analysis["tried"])
-        pool = [e for e in space(source) if e.name not in tried]
+        pool = [e for e in space(source, offers=analysis.get("offers")) if e.name not in tried]  # the ranked agent's space
         if not pool:
             self.last_abstain = "every edit of this candidate's space was tried"
             return None

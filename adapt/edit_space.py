@@ -6,7 +6,9 @@
   steps, clamped at 1 or at the Handoff's own bounds; floats: x0.5, x0.75, x1.5, x2; bools, the
   mechanism switches: flipped; strings, a mechanism's behaviour: swapped for each other behaviour
   the harness's module-level ``ALTERNATIVES`` dict lists for it, direction "alternative");
-- pairwise combinations of the one-step edits of two different parameters.
+- pairwise combinations of the one-step edits of two different parameters;
+- structural edits (adapt.structural): insert, remove or swap a mechanism unit of the library
+  (harness/mechanisms), or tune a parameter of a unit the lineage inserted.
 
 Nothing here knows a failure mode or a stand-in: neutral and harmful edits are in the space as
 much as useful ones, and the analysis ranks them (adapt.ranking).
@@ -156,7 +158,8 @@ class _Harness:
         funcs = {n.name: n for n in self.tree.body if isinstance(n, ast.FunctionDef)}
         if "step" not in funcs:
             raise ValueError("the harness has no step(): not a harness revision")
-        self.step = funcs["step"]
+        # a revision composed of mechanism units (adapt.structural) keeps its own step as _base_step
+        self.step = funcs.get("_base_step", funcs["step"])
         cls = next((n for n in self.tree.body if isinstance(n, ast.ClassDef) and n.name == "Params"), None)
         if cls is None:
             raise ValueError("the harness exposes no Params dataclass: nothing to generate edits from")
@@ -169,7 +172,7 @@ class _Harness:
             if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name) and isinstance(n.value, ast.Constant):
                 self.fields[n.target.id] = (n.value.value, self.lines[n.lineno - 1])
         self.helpers = {name: {a for _, a in _param_reads(f, self.fields)} for name, f in funcs.items()
-                        if name not in ("step", "reset")}
+                        if name not in ("step", "reset", "_base_step", "_base_reset")}
         init = [n for n in ast.walk(self.step) if isinstance(n, ast.Assign)
                 and any(isinstance(t, ast.Name) and t.id == "mechanisms" for tgt in n.targets for t in ast.walk(tgt))]
         self.mech_line = min((n.lineno for n in init), default=10 ** 9)
@@ -402,9 +405,14 @@ def parameters(source: str) -> dict:
     return {p.name: p for p in _Harness(source).params()}
 
 
-def space(source: str, pairs: bool = True) -> list[Edit]:
-    """All edits of this harness revision's mechanisms, singles first (parameter order), then pairs."""
+def space(source: str, pairs: bool = True, structural: bool = True, offers=None) -> list[Edit]:
+    """All edits of this harness revision's mechanisms, singles first (parameter order), then pairs,
+    then the structural edits (adapt.structural: insert, remove, swap, tune mechanism units;
+    ``offers``, what the world gives, filters the units)."""
     h = _Harness(source)
+    if structural:
+        from adapt.structural import edits as structural_edits
+        return space(source, pairs, structural=False) + structural_edits(source, offers)
     params = [p for p in h.params() if not p.edited]
     singles, one_step = [], []
     for par in params:

@@ -1,12 +1,14 @@
 """The revision graph: every candidate with its code version, hypothesis, rollouts, assessment and
 effects, linked to its parent. Persisted atomically (write + rename) after every step.
 
-Priority (for extension and for the final choice): adaptation successes, then targeted effect,
-then overall effect, then the earlier index. The final choice is made among the candidates the
-assessment accepted: the initial harness, and every child whose assessment supported its hypothesis
-without a regression on the adaptation split, whose parent was accepted too. A child that scores
-higher with a falsified hypothesis, or that lost an instance its parent solved, is not chosen, however
-many rollouts it won elsewhere: on a small split such a gain is as likely luck as the revision.
+Priority (for extension and for the final choice): the estimated SR gain over the initial harness
+(each race's paired difference on identical draws, summed down the lineage, adapt.race), then the
+targeted and overall effects, then the earlier index. The final choice is made among the candidates
+accepted: the initial harness, and every child whose race against its parent came out better (the
+paired interval above 0 at the race's level) and whose assessment attributed the effect to the
+family its hypothesis names (adapt.assess), whose parent was accepted too. A child that won
+rollouts without a statistically better race, or whose change moved another family than it
+claims, is not chosen.
 """
 
 from __future__ import annotations
@@ -76,8 +78,10 @@ class RevisionGraph:
 
     @staticmethod
     def priority(node: dict) -> tuple:
+        """The estimated gain over the initial harness (each race's paired difference, summed down
+        the lineage: candidates raced on different prefixes compare), then the assessment's effects."""
         a = node.get("assessment") or {}
-        return (node["adapt"]["successes"] if node.get("adapt") else -1,
+        return (node["adapt"].get("gain", 0.0) if node.get("adapt") else -1.0,
                 a.get("targeted_effect", 0), a.get("overall_effect", 0), -node["index"])
 
     def accepted(self) -> list[dict]:
@@ -86,7 +90,7 @@ class RevisionGraph:
         for n in self.nodes:  # parents come before their children
             a = n.get("assessment") or {}
             if n["status"] == "evaluated" and (n.get("parent") is None or (
-                    n["parent"] in ok and a.get("verdict") == "supported" and not a.get("regressions"))):
+                    n["parent"] in ok and a.get("verdict") == "supported" and a.get("race") == "better")):
                 ok.add(n["index"])
         return [self.nodes[i] for i in sorted(ok)]
 
@@ -95,7 +99,7 @@ class RevisionGraph:
 
     def best(self, by: str = "priority") -> dict:
         if by == "sr":  # the ablation: adaptation SR alone, over every evaluated candidate
-            return max(self.evaluated(), key=lambda n: (n["adapt"]["success_rate"], -n["index"]))
+            return max(self.evaluated(), key=lambda n: (n["adapt"].get("gain", 0.0), -n["index"]))
         return max(self.accepted(), key=self.priority)
 
     def support(self, name: str, verdict: str) -> None:

@@ -1,6 +1,8 @@
 """``--agents llm``: every adaptation role through an OpenAI-compatible Chat Completions endpoint.
 
-Each role is a fresh conversation (its own context) with its system prompt from adapt/prompts/;
+Each role is a fresh conversation (its own context) with its system prompt: the world's description
+(adapt/prompts/<world>/world.md, the World's ``agent_prompts``) followed by the role's own
+(adapt/prompts/<role>.md, or the world folder's file of that name where it has one);
 replies are JSON, checked against the role's shape (adapt.llm_schema) by the shared client
 (harness.llm.ChatClient): a bad reply is retried within the budget, and a call that still fails is
 recorded (``failures``, calls.jsonl) and the role abstains for that step, with the reason in
@@ -22,8 +24,25 @@ PROMPTS = Path(__file__).parent / "prompts"
 USER_CHARS = 60_000  # the user message is cut to this; a cut JSON is still text the model can read
 
 
-def _system(role: str) -> str:
-    return (PROMPTS / f"{role}.md").read_text()
+ROLES = ("analysis", "revision", "assessment", "shared")
+
+
+def agent_prompts_dir(world: str | Path) -> Path:
+    """The folder of a world's agent prompts: a name under adapt/prompts/, or a path."""
+    folder = Path(world) if Path(world).is_absolute() or "/" in str(world) else PROMPTS / str(world)
+    if not (folder / "world.md").is_file():
+        known = sorted(p.name for p in PROMPTS.iterdir() if (p / "world.md").is_file())
+        raise ValueError(f"no adaptation-agent prompts for world {str(world)!r} ({folder}/world.md); known: "
+                         f"{', '.join(known)} (a World names its folder in agent_prompts)")
+    return folder
+
+
+def system_prompts(world: str | Path) -> dict:
+    """role -> system prompt of that world: its world.md, then the role's prompt."""
+    folder = agent_prompts_dir(world)
+    intro = (folder / "world.md").read_text().strip()
+    return {r: intro + "\n\n" + ((folder / f"{r}.md") if (folder / f"{r}.md").is_file()
+                                  else PROMPTS / f"{r}.md").read_text().strip() + "\n" for r in ROLES}
 
 
 class LLMAgents:
@@ -31,8 +50,9 @@ class LLMAgents:
 
     def __init__(self, acfg, reasoner, base_url, model, api_key, max_tokens_total=2_000_000,
                  calls_path: Path | str | None = None, timeout_s: float = 120.0, retries: int = 2,
-                 backoff_s: float = 0.5, max_tokens: int = 4096, **kw):
+                 backoff_s: float = 0.5, max_tokens: int = 4096, prompts: str | Path = "navigation", **kw):
         self.acfg, self.reasoner = acfg, reasoner
+        self.prompts = system_prompts(prompts)  # read now: a missing prompt fails before any call
         self.chat = ChatClient(base_url, model, api_key, timeout_s=timeout_s, retries=retries, backoff_s=backoff_s,
                                max_tokens=max_tokens, max_tokens_total=max_tokens_total,
                                log=CallLog(calls_path), **kw)
@@ -47,9 +67,9 @@ class LLMAgents:
         user = {"role": "user", "content": json.dumps({"role": role, **payload}, default=str)[:USER_CHARS]}
         shared = self.acfg.shared_context or self.acfg.single_agent
         if shared:
-            messages = [{"role": "system", "content": _system("shared")}] + self._shared + [user]
+            messages = [{"role": "system", "content": self.prompts["shared"]}] + self._shared + [user]
         else:
-            messages = [{"role": "system", "content": _system(role)}, user]
+            messages = [{"role": "system", "content": self.prompts[role]}, user]
         try:
             reply = self.chat.complete(role, messages, validate)
         except LLMCallError as e:
@@ -75,7 +95,8 @@ class LLMAgents:
             self.last_abstain = (f"no hypotheses: {analysis['analysis_failed']}" if analysis.get("analysis_failed")
                                  else "the analysis agent proposed no hypotheses")
             return None
-        reply, why = self._call("revision", {"source": source, "hypotheses": hyps},
+        from harness.mechanisms import describe
+        reply, why = self._call("revision", {"source": source, "hypotheses": hyps, "mechanism_units": describe()},
                                 lambda r: llm_schema.revision(r, source, len(hyps)))
         if reply is None or reply["abstain"]:
             self.last_abstain = why or f"the model abstained: {reply['reason'] or 'no reason given'}"

@@ -1,10 +1,11 @@
 """The multi-agent adaptation loop (paper III-C/D): independent restarts, run in lockstep.
 
-Each round: the up-to-W active leaves each get an analysis (evidence -> hypotheses) and a revision
-(c' = c + delta, recorded with its hypothesis and predicted effect before any rollout); each child
+Each round: the up-to-W active leaves each get an analysis (evidence -> hypotheses) and
+``children_per_leaf`` revisions (c' = c + delta, each recorded with its hypothesis and predicted
+effect before any rollout; a later one sees the earlier as tried); each child
 passes source/interface review and a sandboxed smoke rollout or is recorded ineligible; all eligible
-children are scored on the adaptation split in ONE batch; each child is assessed against its parent
-on the same instances and seeds through the attribution gate. Restarts advance round by round
+children are raced on the adaptation pool, ONE batch per stage (adapt.race); each child is assessed
+against its parent on the same draws through the attribution gate. Restarts advance round by round
 together, so one batch holds the smoke rollouts, and one the scoring, of every restart's round;
 each restart keeps its own seed and reasoner, and a rollout does not depend on what shares its
 batch, so this is the same search as running the restarts one after another. The graph is saved
@@ -17,6 +18,7 @@ after selection, under ``test/``, and never enter the graph or the agents' input
 from __future__ import annotations
 
 import hashlib
+import json
 import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,7 +36,10 @@ class AdaptConfig:
     budget: int = 16  # candidates 0..15, candidate 0 the initial harness
     width: int = 2  # W: active leaves
     depth: int = 4  # D: lineage depth within the task focus
-    repeats: int = 3  # adaptation repeats per instance
+    repeats: int = 3  # adaptation draws per instance
+    race: tuple = (24, 72, 240)  # the race's stages: pool prefixes (adapt.race); () = the whole pool at once
+    min_gain: float = 0.02  # a child whose interval cannot reach this gain over its parent is dropped
+    children_per_leaf: int = 2  # children each active leaf gets per round: more candidates share a race's batch
     graph: bool = True  # --no-graph: flat history (always extend the latest candidate)
     select: str = "priority"  # priority | sr
     shared_context: bool = False
@@ -111,9 +116,13 @@ class Restart:
         return g.nodes[g.data["selected"]]
 
     def record_scores(self, node: dict, r: dict) -> None:
+        race = (node.get("race") or [{}])[-1]
+        parent = self.graph.nodes[node["parent"]] if node["parent"] is not None else None
         node["adapt"] = {"success_rate": r["success_rate"], "success_rate_sd": r["success_rate_sd"],
                          "successes": int(sum(bool(o["metrics"].get("success")) for o in r["per_instance"])),
-                         "n": len(r["per_instance"]), "n_failed": r["n_failed"]}
+                         "n": len(r["per_instance"]), "n_failed": r["n_failed"],
+                         # the estimated SR gain over the initial harness, summed over the lineage's races
+                         "gain": 0.0 if parent is None else parent["adapt"]["gain"] + race.get("diff", 0.0)}
         node["status"] = "evaluated"
         if node["parent"] is None:
             node["active"] = True
@@ -128,13 +137,15 @@ class Restart:
             if n["status"] != "evaluated" or n["parent"] is None or n["assessment"] is not None:
                 continue
             parent = g.nodes[n["parent"]]
-            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"]["tag"])
+            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"])
             v = self.agents.judge(cmp, n)
             cmp.pop("rows")
             n["assessment"] = {**cmp, "verdict": v}
             g.support(n["revision"], v)
             # extend on a targeted improvement or a newly exposed failure, never past a regression
-            n["active"] = (v == "supported" or cmp["newly_exposed_failure"]) and not cmp["regressions"]
+            race = (n.get("race") or [{}])[-1].get("call")
+            n["assessment"]["race"] = race
+            n["active"] = (v == "supported" or cmp["newly_exposed_failure"]) and race not in ("worse", "futile")
             self.memory.add({"id": str(self.adapt_dir(n).resolve()), "task": self.eval_cfg.env.suite,
                              "signature": n["hypothesis"]["signature"],
                              "revision": n["revision"], "hypothesis": n["hypothesis"]["hypothesis"],
@@ -143,8 +154,10 @@ class Restart:
                              "conditions": {"body": self.eval_cfg.env.body, "executor": executor_name(self.eval_cfg)},
                              "evidence": str(self.adapt_dir(n) / "evidence")
                              if not self.acfg.merge_evidence_hypotheses else ""})
-            self.log(f"  c{n['index']:02d} ({n['revision']}): SR {n['adapt']['success_rate']:.2f}, "
-                     f"triggered {cmp['n_triggered']}/{cmp['n']}, gated {cmp['n_gated']}, "
+            rc = (n.get("race") or [{}])[-1]
+            self.log(f"  c{n['index']:02d} ({n['revision']}): race {rc.get('call')} at {rc.get('n')} instances, "
+                     f"{100 * rc.get('diff', 0):+.1f} [{100 * rc.get('low', 0):+.1f}, {100 * rc.get('high', 0):+.1f}], "
+                     f"triggered {cmp['n_triggered']}/{cmp['n']} {cmp['moved_families'] or ''}, gated {cmp['n_gated']}, "
                      f"targeted {cmp['targeted_effect']:+d}, overall {cmp['overall_effect']:+d} -> {v}")
         self._limit_width()
         g.save()
@@ -177,9 +190,10 @@ class Restart:
         g = self.graph
         g.data["round"] += 1
         proposed = False
-        for parent in self._parents():
-            if len(g.nodes) >= self.acfg.budget:
-                break
+        parents = self._parents()
+        for parent in [p for p in parents for _ in range(self.acfg.children_per_leaf)]:
+            if len(g.nodes) >= self.acfg.budget or parent.get("exhausted"):
+                continue
             analysis = self.agents.analyse(self.adapt_dir(parent) / "evidence", g.tried(parent), self.memory)
             proposal = self.agents.revise(self.source_path(parent).read_text(), analysis, parent)
             if proposal is None:
@@ -224,25 +238,60 @@ def review_round(restarts: list[Restart], log=print) -> None:
 
 
 def score_round(restarts: list[Restart], log=print) -> None:
-    """Score every restart's pending candidates on the adaptation split in ONE batch, each with its
-    restart's seed and reasoner."""
+    """Race every restart's pending candidates on the adaptation pool in ONE batch per stage, each
+    with its restart's seed and reasoner, each child beside its parent as a shadow (attribution),
+    the parents extended to the draws their children reach (adapt.race)."""
     from adahvla_jax.evaluate import build_run
-    todo = {_name(k, n): (r, n) for k, r in enumerate(restarts) for n in r.pending()}
+    from adapt.race import decide, merge_stage, scored_rows, stages
+    todo = {_name(k, n): (k, r, n) for k, r in enumerate(restarts) for n in r.pending()}
     if not todo:
         return
-    for r, n in todo.values():  # a step interrupted mid-batch is redone from scratch
+    for _, r, n in todo.values():  # a step interrupted mid-batch is redone from scratch
         shutil.rmtree(r.adapt_dir(n), ignore_errors=True)
+        n.pop("race", None)
     first = restarts[0]
     cfg = replace(first.eval_cfg, split="adapt", rollout=replace(first.eval_cfg.rollout, repeats=first.acfg.repeats))
-    labels = ", ".join(f"c{n['index']:02d}" if len(restarts) == 1 else k for k, (r, n) in todo.items())
-    log(f"  scoring {labels} on the adaptation split in one batch")
-    with first.timer.phase("scoring rollouts (adaptation split)"):
-        res = build_run(cfg, reasoner=first.agents.reasoner).score(
-            {k: r.source_path(n) for k, (r, n) in todo.items()}, {k: r.adapt_dir(n) for k, (r, n) in todo.items()},
-            label=f"adapt split: {len(todo)} candidates", seeds={k: r.eval_cfg.rollout.seed for k, (r, n) in todo.items()},
-            reasoners={k: r.agents.reasoner for k, (r, n) in todo.items()})
-    for k, (r, n) in todo.items():
-        r.record_scores(n, res[k])
+    run = build_run(cfg, reasoner=first.agents.reasoner)
+    pool = run.instance_ids()
+    sizes = stages(len(pool), first.acfg.race)
+    alive = dict(todo)
+    for k, size in enumerate(sizes):
+        prefix = pool[:size]
+        jobs = {}  # name -> (restart, node, the prefix's instances it lacks)
+        for _, (ri, r, n) in alive.items():
+            for node in [n] + ([r.graph.nodes[n["parent"]]] if n["parent"] is not None else []):
+                have = scored_rows(r.adapt_dir(node))
+                missing = [i for i in prefix if i not in have]
+                if missing:
+                    jobs[_name(ri, node)] = (r, node, missing)
+        if jobs:
+            labels = ", ".join(k2 for k2 in jobs)
+            log(f"  race stage {k + 1}/{len(sizes)} ({size} of {len(pool)} instances): scoring {labels}")
+            with first.timer.phase("scoring rollouts (adaptation split)"):
+                run.score({k2: r.source_path(n) for k2, (r, n, _) in jobs.items()},
+                          {k2: r.adapt_dir(n) / f"stage{k}" for k2, (r, n, _) in jobs.items()},
+                          label=f"adapt pool, stage {k + 1}: {len(jobs)} candidates",
+                          seeds={k2: r.eval_cfg.rollout.seed for k2, (r, n, _) in jobs.items()},
+                          reasoners={k2: r.agents.reasoner for k2, (r, n, _) in jobs.items()},
+                          shadows={k2: r.source_path(r.graph.nodes[n["parent"]]) for k2, (r, n, _) in jobs.items()
+                                   if n["parent"] is not None},  # attribution: each child's parent beside it
+                          instances={k2: missing for k2, (_, _, missing) in jobs.items()})
+            for r, n, _ in jobs.values():
+                merge_stage(r.adapt_dir(n) / f"stage{k}", r.adapt_dir(n))
+        for name, (ri, r, n) in list(alive.items()):
+            if n["parent"] is None:
+                alive.pop(name)  # the initial candidate has nothing to race against
+                continue
+            keep = set(prefix)
+            rows_of = lambda node: {i: d for i, d in scored_rows(r.adapt_dir(node)).items() if i in keep}  # noqa: E731
+            call = decide(rows_of(r.graph.nodes[n["parent"]]), rows_of(n), len(sizes), k == len(sizes) - 1,
+                          first.acfg.min_gain)
+            n.setdefault("race", []).append(call)
+            if call["call"] != "continue":
+                alive.pop(name)
+    for _, r, n in todo.values():
+        res = json.loads((r.adapt_dir(n) / "results.json").read_text())
+        r.record_scores(n, res)
     for r in restarts:
         r.graph.save()
 

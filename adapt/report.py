@@ -1,6 +1,8 @@
-"""The run report (report.html + PNGs): test SR per candidate index over restarts (the paper's
-Fig. 3), each restart's revision graph, top-down paths of Single VLA / Initial / Adapted on the
-same instances, and an ablation table over sibling run folders."""
+"""The run report (report.html + PNGs): the held-out table, each candidate's hypothesis, diff,
+race and verdict with its decisive boundary's frames (adapt.report_candidates), test SR per
+candidate index over restarts (the paper's Fig. 3, when candidates were tested), each restart's
+revision graph, top-down paths of Single VLA / Initial / Adapted on the same instances, and the
+runs of the same suite and budget beside this one, labelled by the flags they differ in."""
 
 from __future__ import annotations
 
@@ -19,12 +21,14 @@ def _restarts(out: Path):
     return sorted(p for p in out.glob("restart_*") if (p / "graph.json").exists())
 
 
-def fig3(out: Path) -> Path:
+def fig3(out: Path) -> Path | None:
     per = {}
     for r in _restarts(out):
         for d in sorted((r / "test").glob("all_c*")):
             res = json.loads((d / "results.json").read_text())
             per.setdefault(int(d.name[5:]), []).append(res["success_rate"])
+    if not per:  # --report-test-repeats 0: no candidate curve was tested, so no plot
+        return None
     fig, ax = plt.subplots(figsize=(6, 3.2))
     if per:
         idx = sorted(per)
@@ -73,28 +77,53 @@ def draw_graph(rdir: Path) -> Path:
     return path
 
 
+_NOT_FLAGS = ("out", "resume", "jax_cache", "local_processes", "api_key_env", "world")
+
+
+def _flags(mine: dict, theirs: dict) -> str:
+    """The arguments a sibling run was started with that differ from this run's, as flags."""
+    out = []
+    for k in sorted(set(mine) | set(theirs)):
+        if k in _NOT_FLAGS or mine.get(k) == theirs.get(k) or k not in theirs:
+            continue
+        v = theirs[k]
+        flag = "--" + k.replace("_", "-")
+        out.append(flag if v is True else f"no {flag}" if v is False else
+                   f"{flag} {','.join(map(str, v)) if isinstance(v, list) else v}")
+    return " ".join(out)
+
+
 def _ablation_rows(out: Path):
+    """This run and the sibling folders that are runs of the same suite and budget (adapt run
+    folders with a selected.json), each labelled by the flags it differs from this run in."""
+    mine_cfg = out / "config.json"
+    if not mine_cfg.exists():
+        return []
+    mine = json.loads(mine_cfg.read_text())["args"]
     rows = []
-    for d in sorted(out.parent.iterdir()):
+    for d in sorted(p for p in out.parent.iterdir() if p.is_dir()):
         sel, cfg = d / "selected.json", d / "config.json"
-        if sel.exists() and cfg.exists():
-            a = json.loads(cfg.read_text())["adapt"]
-            flags = [k for k, v in (("no-graph", not a["graph"]), ("select sr", a["select"] == "sr"),
-                                    ("shared-context", a["shared_context"]), ("single-agent", a["single_agent"]),
-                                    ("merge-evidence-hypotheses", a["merge_evidence_hypotheses"])) if v]
+        if not (sel.exists() and cfg.exists()):
+            continue
+        try:
+            theirs = json.loads(cfg.read_text())["args"]
             s = json.loads(sel.read_text())
-            graphs = [json.loads(g.read_text()) for g in sorted(d.glob("restart_*/graph.json"))]
-            evaluated = sum(sum(n["status"] == "evaluated" for n in g["nodes"]) for g in graphs)
-            verdicts = {"supported": 0, "falsified": 0, "untested": 0}
-            for g in graphs:
-                for n in g["nodes"]:
-                    if n.get("assessment"):
-                        verdicts[n["assessment"]["verdict"]] += 1
-            chosen = ", ".join(f"c{r['candidate']:02d}" for r in s["restarts"])
-            rows.append((d.name, ", ".join(flags) or "full method", s["success_rate"], s["success_rate_sd"],
-                         len(s["restarts"]), evaluated, chosen,
-                         "/".join(str(verdicts[k]) for k in ("supported", "falsified", "untested"))))
-    return rows
+        except (ValueError, KeyError):
+            continue
+        if theirs.get("suite") != mine.get("suite") or theirs.get("budget") != mine.get("budget"):
+            continue
+        graphs = [json.loads(g.read_text()) for g in sorted(d.glob("restart_*/graph.json"))]
+        evaluated = sum(sum(n["status"] == "evaluated" for n in g["nodes"]) for g in graphs)
+        verdicts = {"supported": 0, "falsified": 0, "untested": 0}
+        for g in graphs:
+            for n in g["nodes"]:
+                if n.get("assessment") and n["assessment"].get("verdict") in verdicts:
+                    verdicts[n["assessment"]["verdict"]] += 1
+        chosen = ", ".join(f"c{r['candidate']:02d}" for r in s["restarts"])
+        label = "this run" if d.resolve() == out.resolve() else (_flags(mine, theirs) or "the same flags")
+        rows.append((d.name, label, s["success_rate"], s["success_rate_sd"], len(s["restarts"]), evaluated, chosen,
+                     "/".join(str(verdicts[k]) for k in ("supported", "falsified", "untested"))))
+    return rows if len(rows) > 1 else []  # this run alone is no comparison
 
 
 def calls_rows(out: Path) -> list[tuple]:
@@ -133,14 +162,19 @@ def _reference_table(ref: dict | None) -> list[str]:
     if not ref or not ref.get("success_rate"):
         return []
     pct = lambda v: f"{v * 100:+.1f}"  # noqa: E731
-    parts = ["<h2>Held-out test: against the baselines and the ceiling</h2><p>95 % bootstrap intervals over "
-             "the test instances (each instance's success averaged over its repeats; adahvla_jax.stats).</p>"
-             "<table border=1 cellpadding=4><tr><th>harness</th><th>test SR (%) [95 % CI]</th><th>instances</th></tr>"]
+    parts = ["<h2>Held-out test: against the baselines and the ceiling</h2><p>95 % intervals by a two-stage "
+             "bootstrap over the test instances and their draws (seed, repeat); differences pair identical "
+             "draws (adahvla_jax.stats).</p>"
+             "<table border=1 cellpadding=4><tr><th>harness</th><th>test SR (%) [95 % CI]</th><th>instances</th>"
+             "<th>draws each</th></tr>"]
     parts += [f"<tr><td>{html.escape(k)}</td><td>{r['success_rate'] * 100:.1f} [{r['low'] * 100:.1f}, "
-              f"{r['high'] * 100:.1f}]</td><td>{r['n']}</td></tr>" for k, r in ref["success_rate"].items()]
+              f"{r['high'] * 100:.1f}]</td><td>{r['n']}</td><td>{r.get('draws', '')}</td></tr>"
+              for k, r in ref["success_rate"].items()]
     parts.append("</table><table border=1 cellpadding=4><tr><th>paired difference</th><th>points [95 % CI]</th>"
                  "<th>interval excludes 0</th></tr>")
-    parts += [f"<tr><td>{html.escape(k)}</td><td>{pct(d['diff'])} [{pct(d['low'])}, {pct(d['high'])}]</td>"
+    parts += [f"<tr><td>{html.escape(k)}</td><td colspan=2>refused: {html.escape(d['refused'])}</td></tr>"
+              if "refused" in d else
+              f"<tr><td>{html.escape(k)}</td><td>{pct(d['diff'])} [{pct(d['low'])}, {pct(d['high'])}]</td>"
               f"<td>{'yes' if d['excludes_zero'] else 'no'}</td></tr>" for k, d in ref["differences"].items()]
     parts.append("</table>")
     return parts
@@ -185,8 +219,9 @@ def write_report(out: Path) -> Path:
     sel = json.loads((out / "selected.json").read_text())
     traj = out / "trajectories.png"
     parts = [f"<h1>AdaHVLA adaptation: {html.escape(str(sel.get('suite')))}</h1>",
-             f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} ± "
-             f"{sel['success_rate_sd'] * 100:.1f}%</b> over {len(sel['restarts'])} restart(s).</p>",
+             f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} %</b>"
+             + (f" ± {sel['success_rate_sd'] * 100:.1f} (SD over {len(sel['restarts'])} restarts)"
+                if len(sel["restarts"]) > 1 else " (one restart; its interval is in the table below)") + ".</p>",
              "<table border=1 cellpadding=4><tr><th>restart</th><th>selected</th><th>revisions</th>"
              "<th>adapt SR</th><th>test SR</th></tr>"]
     for r in sel["restarts"]:
@@ -197,20 +232,27 @@ def write_report(out: Path) -> Path:
     parts += _reference_table(sel.get("reference"))
     rows = _ablation_rows(out)
     if rows:
-        parts.append("<h2>Runs side by side (ablations)</h2><table border=1 cellpadding=4>"
-                     "<tr><th>run</th><th>flags</th><th>test SR (%)</th><th>restarts</th><th>candidates evaluated"
+        parts.append("<h2 id='siblings'>Runs side by side (same suite and budget)</h2><table border=1 cellpadding=4>"
+                     "<tr><th>run</th><th>flags (against this run)</th><th>test SR (%) ± SD over restarts</th>"
+                     "<th>restarts</th><th>candidates evaluated"
                      "</th><th>selected</th><th>verdicts supported/falsified/untested</th></tr>")
         parts += [f"<tr><td>{html.escape(n)}</td><td>{html.escape(f)}</td><td>{m * 100:.1f} ± {s * 100:.1f}</td>"
                   f"<td>{k}</td><td>{e}</td><td>{c}</td><td>{v}</td></tr>" for n, f, m, s, k, e, c, v in rows]
         parts.append("</table>")
+    from adapt.report_candidates import CSS, candidate_sections
+    for r in _restarts(out):
+        parts += candidate_sections(r)
     parts += _calls_table(out)
     parts += _timing_table(out)
     parts += _frames_strip(out, sel)
-    parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
+    if f3 is not None:
+        parts.append(f"<h2>Test SR per candidate index</h2><img src='{f3.name}'>")
     if traj.exists():
         parts.append(f"<h2>Single VLA, Initial and Adapted on the same instances</h2><img src='{traj.name}' width=900>")
     for gpath in graphs:
         parts.append(f"<h2>{gpath.parent.name}</h2><img src='{gpath.relative_to(out)}'>")
     path = out / "report.html"
-    path.write_text("<html><body style='font-family:sans-serif'>" + "\n".join(parts) + "</body></html>")
+    path.write_text("<!doctype html><html><head><meta charset='utf-8'><title>AdaHVLA adaptation report</title>"
+                    f"<style>{CSS}</style></head><body style='font-family:sans-serif;max-width:1100px'>"
+                    + "\n".join(parts) + "</body></html>", encoding="utf-8")
     return path

@@ -14,12 +14,12 @@ baselines of adapt.baselines, over the same space.
 
 from __future__ import annotations
 
-from adapt.analysis import observe
-from adapt.assess import verdict
 from pathlib import Path
 
+from adapt.analysis import family_hypotheses, observe
+from adapt.assess import verdict
 from adapt.edit_space import parameters, space
-from adapt.ranking import best_hypothesis, hypotheses, lessons, rank
+from adapt.ranking import _measured, best_hypothesis, hypotheses, lessons, rank
 
 OFFLINE_AGENTS = ("offline", "offline-catalogue", "random", "hill")
 
@@ -46,6 +46,49 @@ def proposal(edit, hypothesis: dict, signature: str) -> dict:
             "predicted_effect": edit.predicted_effect}
 
 
+def offers_of(evidence_dir) -> tuple | None:
+    """What the evaluated world gives a harness (its spec's ``offers``: proprioception / feedback
+    keys, cameras), which units may rely on; None where the spec does not say (every unit offered,
+    as the random and hill baselines' space is)."""
+    import json
+    results = Path(evidence_dir).parent / "results.json"
+    try:
+        from adahvla_jax.worlds import get_world
+        offers = getattr(get_world(json.loads(results.read_text())["world"]), "offers", None)
+    except (OSError, KeyError, ValueError):
+        return None
+    return tuple(offers) if offers is not None else None
+
+
+def _units_named(name: str) -> set:
+    """The units a structural edit's name mentions ("+a", "-a", "a->b", "a.k=v")."""
+    from harness.mechanisms import UNITS
+    return {u for u in UNITS if u in name}
+
+
+def rank_structural(edits: list, families: list[dict], tried=frozenset(), assessed=()) -> list:
+    """Structural edits (no parameter changes), best first, as (score, edit): the weight of the
+    family hypotheses on the unit's family (the failed rollouts they would explain, as the value
+    ranking counts them), plus what this restart measured for edits naming the same unit (one
+    unit failing refutes no other of its family). Ties keep the space's order."""
+    learned = {}
+    for r in assessed:
+        for u in _units_named(r.get("revision") or ""):
+            learned[u] = learned.get(u, 0.0) + _measured(r)
+    out = []
+    for k, e in enumerate(edits):
+        if e.name in tried:
+            continue
+        s = sum(h["weight"] for h in families if h["mechanism"] == e.mechanism)
+        sign = 1.0
+        if e.name.startswith("-"):  # taking a unit out: its own measured gain counts against it
+            s, sign = -0.5 * s, -1.0
+        s += sign * sum(learned.get(u, 0.0) for u in _units_named(e.name))
+        out.append((s, e.step, k, e))
+    out.sort(key=lambda t: (-t[0], t[1], t[2]))
+    return [(s, e) for s, _, _, e in out]
+
+
 class RankedAgents:
     name = "offline"
 
@@ -57,30 +100,37 @@ class RankedAgents:
     def analyse(self, evidence_dir, tried, memory):
         obs = observe(evidence_dir)
         self._memory = memory
-        hyps = [] if self.acfg.single_agent else hypotheses(obs, memory, merged=self.acfg.merge_evidence_hypotheses)
+        merged = self.acfg.merge_evidence_hypotheses
+        hyps = [] if self.acfg.single_agent else hypotheses(obs, memory, merged=merged)
+        families = [] if self.acfg.single_agent else family_hypotheses(obs, merged=merged)
         # this restart's assessed children (their evidence lies beside this candidate's)
         run = Path(evidence_dir).resolve().parents[1]
         mine = [r for r in (memory.records if memory is not None else [])
                 if r.get("evidence") and Path(r["evidence"]).resolve().is_relative_to(run)]
-        return {**obs, "hypotheses": hyps, "tried": sorted(tried), "assessed": mine}
+        return {**obs, "hypotheses": hyps, "family_hypotheses": families, "tried": sorted(tried), "assessed": mine,
+                "offers": offers_of(evidence_dir)}
 
     def revise(self, source: str, analysis: dict, parent: dict):
         if not analysis["signature_counts"]:
             self.last_abstain = "no failed rollouts to explain"
             return None
         tried = set(analysis["tried"])
-        edits = space(source)
+        edits = space(source, offers=analysis.get("offers"))
         if self.acfg.single_agent:  # one agent, no separate analysis: the space in its own order
             pool = [(0.0, e) for e in edits if e.name not in tried]
         else:
             learned = lessons(analysis["assessed"], parameters(source))
-            pool = rank(edits, analysis["hypotheses"], tried, self._memory, learned)
+            values = [e for e in edits if e.changes]
+            pool = rank(values, analysis["hypotheses"], tried, self._memory, learned)
+            units = rank_structural([e for e in edits if not e.changes], analysis.get("family_hypotheses", []),
+                                    tried, analysis["assessed"])
+            pool = sorted(pool + units, key=lambda t: -t[0])  # stable: value edits first on a tie
         if not pool:
             self.last_abstain = "every edit of this candidate's space was tried"
             return None
         self.last_abstain = ""
         s, e = pool[0]
-        h = best_hypothesis(e, analysis["hypotheses"]) or {
+        h = best_hypothesis(e, analysis["hypotheses"] if e.changes else analysis.get("family_hypotheses", [])) or {
             "hypothesis": f"no failure signature implicates the {e.mechanism} mechanism; an untried edit"}
         return proposal(e, {**h, "score": s}, analysis["signature"])
 

@@ -4,8 +4,13 @@ applies when it is built, and the matmul precision MJX physics is traced with.""
 
 from __future__ import annotations
 
+import contextlib
+import importlib.abc
+import io
 import math
 import os
+import re
+import sys
 from importlib import metadata
 
 # jaxlib's CPU LAPACK kernels split a batch over XLA's intra-op threads once
@@ -28,6 +33,54 @@ def prepare_jax() -> None:
     flags = os.environ.get("XLA_FLAGS", "")
     if _old_jaxlib() and "--xla_cpu_use_fusion_emitters" not in flags:
         os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_use_fusion_emitters=false").strip()
+    quiet_mjx_warp()
+
+
+# mujoco-mjx 3.17 prints these two lines (with print, on stdout) at every import of mujoco.mjx
+# when the optional `warp` package is absent, which is the normal case here (the JAX impl is used).
+# Only that exact reason is dropped: a warp that is installed but fails to load still says so.
+_KNOWN_HARMLESS = re.compile(r"^Failed to import (mujoco_)?warp: No module named 'warp'\n?$")
+_WARP_MODULE = "mujoco.mjx.warp"
+
+
+class _QuietLoader(importlib.abc.Loader):
+    def __init__(self, inner):
+        self.inner = inner
+
+    def create_module(self, spec):
+        return self.inner.create_module(spec)
+
+    def exec_module(self, module):
+        buf = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(buf):
+                self.inner.exec_module(module)
+        finally:
+            sys.stdout.write("".join(l for l in buf.getvalue().splitlines(keepends=True)
+                                     if not _KNOWN_HARMLESS.match(l)))
+
+
+class _QuietMjxWarp(importlib.abc.MetaPathFinder):
+    """Finds mujoco.mjx.warp with the other finders and runs it with the known message filtered."""
+
+    def find_spec(self, name, path, target=None):
+        if name != _WARP_MODULE:
+            return None
+        for finder in sys.meta_path:
+            if finder is self or not hasattr(finder, "find_spec"):
+                continue
+            spec = finder.find_spec(name, path, target)
+            if spec is not None and spec.loader is not None:
+                spec.loader = _QuietLoader(spec.loader)
+                return spec
+        return None
+
+
+def quiet_mjx_warp() -> None:
+    """Drop MJX's "Failed to import mujoco_warp: No module named 'warp'" from every later import
+    of mujoco.mjx in this process (prepare_jax calls it)."""
+    if not any(isinstance(f, _QuietMjxWarp) for f in sys.meta_path):
+        sys.meta_path.insert(0, _QuietMjxWarp())
 
 
 def compilation_cache(path: str | os.PathLike | None) -> None:

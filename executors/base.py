@@ -64,6 +64,9 @@ class Context:
     refresh: jnp.ndarray  # bool: clear the visual buffer before this segment
     new_query: jnp.ndarray  # bool: the query changed at this boundary
     n_frames: jnp.ndarray  # int32: how many recent buffered frames to attend to
+    # bool: the instance runs in this segment (the segments set it; None: every instance). Pads and
+    # finished instances are not rendered, so a policy must not infer for them alone.
+    live: jnp.ndarray | None = None
 
 
 class Executor(Protocol):

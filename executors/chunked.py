@@ -75,9 +75,14 @@ class ChunkedExecutor:
         self.config = ChunkConfig(io, self.vision, n, tuple(keys.items()), f"{cls.__module__}:{cls.__qualname__}",
                                   0 if hasattr(policy, "params") else id(policy), bool(every_tick))
         self.module = getattr(policy, "module", None)
-        self.fault_reason: str | None = None
+        self.fault_reason: str | None = None  # for every instance: the policy's output is unusable
         self._horizon = None
         self._tokens = None
+
+    @property
+    def _static_fault(self) -> str | None:
+        """The reason the policy is unusable for every instance (trace-time), not a call's error."""
+        return self.fault_reason
 
     # ---- weights: the segment passes them as an argument (adahvla_jax.worlds.executor_io.bound) -
     @property
@@ -116,7 +121,7 @@ class ChunkedExecutor:
         z = lambda dt: jnp.zeros((batch,), dt)  # noqa: E731
         return ChunkState(chunk=jnp.zeros((batch, k, d), jnp.float32), pos=jnp.full((batch,), 1 << 30, jnp.int32),
                           remaining=z(jnp.int32), action=action, stopped=z(bool), failed=z(bool),
-                          fault=jnp.full((batch,), self.fault_reason is not None))
+                          fault=jnp.full((batch,), self._static_fault is not None))
 
     def observation_spec(self, batch: int) -> dict:
         v, io = self.vision, self.io
@@ -152,6 +157,13 @@ class ChunkedExecutor:
         return None
 
     # ---- the traced part ----------------------------------------------------------------------
+    def _new_chunk(self, frames: Frames, query: dict, replan, shape):
+        """The policy's chunks [B, K, D] for the batch (only rows where ``replan`` are kept)."""
+        obs = {c: frames.images[c] for c in self.vision.cameras}
+        obs["state"] = jnp.asarray(frames.proprio, jnp.float32)
+        obs["prompt"] = query["tokens"]
+        return jnp.asarray(self._infer(obs), jnp.float32)
+
     def _infer(self, obs: dict):
         keys = dict(self.config.keys)
         out = self.policy.infer({keys[k]: v for k, v in obs.items()})
@@ -165,7 +177,10 @@ class ChunkedExecutor:
         stopped = state.stopped & ~new
         start = (state.remaining <= 0) | new
         n = self.config.replan_every or state.chunk.shape[1]
-        return stopped, start, start & ((state.pos >= n) | new) & ~stopped
+        replan = start & ((state.pos >= n) | new) & ~stopped
+        if context.live is not None:  # pads and finished instances never make the policy infer
+            replan = replan & context.live
+        return stopped, start, replan
 
     def reads_frames(self, state: ChunkState, context: Context):
         """[B] bool: the instances whose images the next ``act`` reads (those that infer); the
@@ -173,20 +188,15 @@ class ChunkedExecutor:
         replan = self._plan(state, context)[2]
         if self.config.every_tick:
             return jnp.ones_like(replan)
-        return replan if self.fault_reason is None else jnp.zeros_like(replan)
+        return replan if self._static_fault is None else jnp.zeros_like(replan)
 
     def act(self, state: ChunkState, frames: Frames, query: dict, context: Context, tick=0):
         io, batch = self.io, state.pos.shape[0]
         stopped, start, replan = self._plan(state, context)
         k = state.chunk.shape[1]
-        if self.fault_reason is None:
-            def plan():
-                obs = {c: frames.images[c] for c in self.vision.cameras}
-                obs["state"] = jnp.asarray(frames.proprio, jnp.float32)
-                obs["prompt"] = query["tokens"]
-                return jnp.asarray(self._infer(obs), jnp.float32)
-            chunk = jax.lax.cond(replan.any(), lambda: jnp.where(replan[:, None, None], plan(), state.chunk),
-                                 lambda: state.chunk)
+        if self._static_fault is None:
+            chunk = jax.lax.cond(replan.any(), lambda: jnp.where(replan[:, None, None], self._new_chunk(
+                frames, query, replan, state.chunk.shape), state.chunk), lambda: state.chunk)
         else:
             chunk = state.chunk
         bad = replan & ~jnp.isfinite(chunk).reshape(batch, -1).all(-1)

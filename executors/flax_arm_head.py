@@ -15,11 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 
 from executors import base as B
 from executors.arena_procedural import LEVELS, ArenaConfig, ArenaProcedural
 from executors.skills import N_FEATURES
-from executors.weights import restore
+from executors.weights import check_head, restore
 
 ACTION_SIZE = 7
 
@@ -44,6 +45,13 @@ class FlaxArmHead(ArenaProcedural):
 
     def describe(self) -> dict:
         return {"checkpoint": self.checkpoint, "module": type(self.module).__qualname__}
+
+    def check_load(self) -> None:
+        """At load (adahvla_jax.heads): tree, one apply and output shape on a zero input."""
+        own = type(self).head is not FlaxArmHead.head  # a subclass wrapping the module its own way
+        check_head(self.name, self.module, self.params, jnp.zeros(N_FEATURES), (ACTION_SIZE,),
+                   "the 7-D action (dx, dy, dz, drx, dry, drz, gripper) per instance",
+                   apply=(lambda x: self.head(x[None])[0]) if own else None)
 
     def head(self, feats):
         """Actions [B, 7] of the batch's features [B, F]: the module applied to each instance."""

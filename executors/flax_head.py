@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 from executors import base as B
 from executors.navila_procedural import MAX_CLAUSES, N_CODES, VERBS, NavilaConfig, NavilaProcedural
-from executors.weights import restore
+from executors.weights import check_head, restore
 
 
 def head_inputs(count, bearing, near, length, n_frames, verb, code, buffer: int):
@@ -59,6 +59,11 @@ class FlaxHead(NavilaProcedural):
 
     def describe(self) -> dict:
         return {"checkpoint": self.checkpoint, "module": type(self.module).__qualname__}
+
+    def check_load(self) -> None:
+        """At load (adahvla_jax.heads): tree, one apply and output shape on a zero input."""
+        check_head(self.name, self.module, self.params, jnp.zeros(input_size(self.config.buffer)),
+                   (len(B.ACTIONS),), "one logit per executors.base.ACTIONS")
 
     def _choose(self, count, bearing, near, ahead, length, n_frames, verb, code, turn,
                 door_moves, door_done, k_noise, k_pick):

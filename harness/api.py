@@ -141,5 +141,10 @@ class ReasonerError(RuntimeError):
     """The reasoner could not answer (timeout, transport failure, malformed reply)."""
 
 
+class ReasonerFatal(ReasonerError):
+    """The reasoner can never answer in this run (HTTP 401, 403, 404, an unknown model, the spend cap):
+    asking again at the next decision would fail the same way, so the run stops with this line."""
+
+
 REASONER_KINDS = ("plan", "goal_status", "task_status")
 DIRECTIONS = ("ahead", "left", "right", "behind", "unknown")

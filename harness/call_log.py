@@ -58,7 +58,11 @@ def summarize_records(records: list[dict]) -> dict:
     failures: Counter = Counter()
     tokens = {"prompt_tokens": 0, "completion_tokens": 0, "estimated_tokens": 0}
     waiting = in_calls = 0.0
+    events: Counter = Counter()
     for r in records:
+        if "event" in r:  # connection_lost / connection_restored: an episode, not an attempt
+            events[str(r["event"])] += 1
+            continue
         status = str(r.get("status", "unknown"))
         calls[r.get("call", id(r))] = status  # the last attempt decides the call
         if status != "ok":
@@ -70,11 +74,12 @@ def summarize_records(records: list[dict]) -> dict:
             tokens["estimated_tokens"] += p + c
         waiting += float(r.get("wait_s") or 0.0)
         in_calls += float(r.get("latency_s") or 0.0)
-    return {"calls": len(calls), "attempts": len(records),
+    return {"calls": len(calls), "attempts": len(records) - sum(events.values()),
             "failed_calls": sum(s != "ok" for s in calls.values()),
             "failures": dict(sorted(failures.items())), **tokens,
             "total_tokens": tokens["prompt_tokens"] + tokens["completion_tokens"],
-            "seconds_waiting": round(waiting, 3), "seconds_in_calls": round(in_calls, 3)}
+            "seconds_waiting": round(waiting, 3), "seconds_in_calls": round(in_calls, 3),
+            **({"connection": dict(sorted(events.items()))} if events else {})}
 
 
 def summarize_calls(path: Path | str | list) -> dict:
@@ -83,7 +88,7 @@ def summarize_calls(path: Path | str | list) -> dict:
     seen, records = set(), []
     for p in paths:
         for r in read_calls(p):
-            key = (r.get("call"), r.get("attempt"), r.get("status"))
+            key = (r.get("call"), r.get("attempt"), r.get("status"), r.get("event"), r.get("t"))
             if r.get("call") is not None and key in seen:
                 continue
             seen.add(key)

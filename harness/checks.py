@@ -87,3 +87,56 @@ def redact(text: str, secrets: list[str] | None = None) -> str:
 def worker_error(text: Any) -> str:
     """A worker's error text as the parent stores it: a string, capped, with no secret in it."""
     return redact(str(text))[:MAX_ERROR]  # redact before the cut: no half secrets
+
+
+# -- the worker protocol: what each message may hold, in the state it may arrive in ------------------
+
+MAX_LOADED_BYTES = 64 << 10  # a "loaded" frame: the error text at 4-byte UTF-8 plus framing
+RESULT_SLACK = 16 << 10  # per result in a batch reply: the handoff record (bounded above) and framing
+_HANDOFF_BYTES = 4 * (MAX_QUERY + MAX_EVIDENCE + MAX_MECHANISMS * MAX_MECHANISM) + 1024
+
+
+def check_loaded(msg: Any, digest: str) -> str | None:
+    if not isinstance(msg, dict) or msg.get("type") != "loaded":
+        return "expected a 'loaded' message first"
+    ok = msg.get("ok")
+    keys = {"type", "digest", "ok"} | ({"error"} if ok is False else set())
+    if set(msg) != keys or msg["digest"] != digest or type(ok) is not bool \
+            or (ok is False and type(msg["error"]) is not str):
+        return "malformed 'loaded' message"
+    return None
+
+
+def check_results(msg: dict, open_ids: set, flushed: bool) -> str | None:
+    """A batch reply: every entry one of the batch's outstanding calls, each at most once; a partial
+    reply (calls still running or pending) only in answer to a flush."""
+    if set(msg) != {"type", "batch_id", "results", "running", "pending"} or type(msg["results"]) is not list \
+            or type(msg["running"]) is not list or type(msg["pending"]) is not list:
+        return "malformed 'results' message"
+    seen = set()
+    for e in msg["results"]:
+        if not isinstance(e, dict) or type(e.get("call_id")) is not int or type(e.get("ok")) is not bool:
+            return "malformed result entry"
+        seen.add(e["call_id"])
+    for e in msg["running"]:
+        if type(e) is not list or len(e) != 2 or type(e[0]) is not int or type(e[1]) not in (int, float):
+            return "malformed 'running' entry"
+    running = {e[0] for e in msg["running"]}
+    pending = set(msg["pending"]) if all(type(p) is int for p in msg["pending"]) else None
+    if pending is None or len(seen) != len(msg["results"]) or len(running) != len(msg["running"]) \
+            or len(pending) != len(msg["pending"]) or seen & running or seen & pending or running & pending:
+        return "a call is named twice in one reply"
+    if running or pending:
+        if not flushed:
+            return "a partial reply nobody asked for"
+        if seen | running | pending != open_ids:
+            return "a partial reply must account for every outstanding call"
+    elif seen != open_ids:
+        return "the final reply must answer exactly the outstanding calls"
+    return None
+
+
+def check_error_entry(e: dict) -> str | None:
+    if set(e) != {"call_id", "ok", "error"} or type(e["error"]) is not str:
+        return "malformed error entry"
+    return None

@@ -104,6 +104,8 @@ def _plan() -> tuple[list[str], list[str]]:
                 argv += ["--perms", "0755", "--dir", d]
     for src, dst in binds:
         argv += ["--ro-bind", src, dst]
+    for f in _privileged_files([b for b, _ in binds], skip=hide):  # setuid/setgid programs: /dev/null on them
+        argv += ["--ro-bind", "/dev/null", f]
     for p in hide:  # an empty, read-only, size-capped tmpfs over it
         argv += ["--size", "4096", "--tmpfs", p, "--remount-ro", p]
     for target, link in links:
@@ -111,6 +113,26 @@ def _plan() -> tuple[list[str], list[str]]:
     argv += ["--proc", "/proc", "--dev", "/dev", "--perms", "1777", "--size", str(TMP_BYTES), "--tmpfs", "/tmp",
              "--chdir", "/tmp", "--remount-ro", "/"]
     return argv, [str(p) for p in hide]
+
+
+def _privileged_files(roots: list[str], skip: list[str] = ()) -> list[str]:
+    """setuid/setgid files under the bound folders (the worker could not gain privileges through
+    them anyway, with no_new_privs, but need not see them either). Folders in ``skip`` are not
+    walked: an empty tmpfs covers them in the sandbox (site-packages: half of the files scanned,
+    seconds of every evaluator process's start on a busy host)."""
+    dirs = [r for r in roots if os.path.isdir(r)]
+    if not dirs or shutil.which("find") is None:
+        return []
+    prune = []
+    for d in skip:  # -path takes a glob: its special characters quoted
+        prune += ["-o" if prune else "(", "-path", "".join("\\" + c if c in "*?[]\\" else c for c in d)]
+    prune += [")", "-prune", "-o"] if prune else []
+    try:
+        r = subprocess.run(["find", *dirs, "-xdev", *prune, "(", "-perm", "-4000", "-o", "-perm", "-2000", ")",
+                            "-type", "f", "-print"], capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return sorted(set(r.stdout.split("\n")) - {""})
 
 
 # -- seccomp: a deny list on top of what the unprivileged uid already cannot do ---------------------
@@ -123,15 +145,17 @@ _DENY = ("unshare", "setns", "mount", "umount2", "pivot_root", "chroot", "ptrace
          "swapoff", "reboot", "syslog", "acct", "quotactl", "iopl", "ioperm", "vhangup")
 _CLONE_NEW = (0x00020000, 0x02000000, 0x04000000, 0x08000000, 0x10000000, 0x20000000, 0x40000000, 0x00000080)
 _TIOCSTI = 0x5412
+_CLONE_THREAD = 0x00010000
 
 
 class _ArgCmp(ctypes.Structure):
     _fields_ = [("arg", ctypes.c_uint), ("op", ctypes.c_int), ("a", ctypes.c_uint64), ("b", ctypes.c_uint64)]
 
 
-@functools.lru_cache(maxsize=1)
-def seccomp_program() -> bytes | None:
-    """The compiled BPF filter for ``bwrap --seccomp``, or None without libseccomp."""
+@functools.lru_cache(maxsize=2)
+def seccomp_program(no_fork: bool = False) -> bytes | None:
+    """The compiled BPF filter for ``bwrap --seccomp``, or None without libseccomp. ``no_fork``
+    also refuses every new process (threads stay allowed): the budget where no cgroup can be made."""
     name = ctypes.util.find_library("seccomp")
     if name is None:
         return None
@@ -163,6 +187,10 @@ def seccomp_program() -> bytes | None:
             rule(eperm, call)
         for flag in _CLONE_NEW:  # new namespaces (threads and plain forks stay allowed)
             rule(eperm, "clone", _ArgCmp(0, 7, flag, flag))
+        if no_fork:
+            rule(eperm, "fork")
+            rule(eperm, "vfork")
+            rule(eperm, "clone", _ArgCmp(0, 7, _CLONE_THREAD, 0))  # (flags & CLONE_THREAD) == 0
         rule(enosys, "clone3")  # its flags sit in memory BPF cannot read; glibc falls back to clone
         rule(eperm, "ioctl", _ArgCmp(1, 4, _TIOCSTI, 0))
         fd = os.memfd_create("seccomp")
@@ -184,24 +212,31 @@ def seccomp_program() -> bytes | None:
 class Launch:
     """One worker's bwrap command: argv, the fds it reads, and what the worker must do itself."""
 
-    def __init__(self, worker_args: list[str]):
+    def __init__(self, worker_args: list[str], no_fork: bool = False):
         bwrap = _bwrap()
         if bwrap is None:
             raise FileNotFoundError("bwrap is not installed")
         fs, _ = _plan()
         self.fds: list[int] = []
-        argv = [bwrap, "--unshare-pid", "--unshare-net", "--unshare-ipc", "--unshare-uts", "--unshare-cgroup-try",
+        # --as-pid-1: the worker is the namespace's init (no bwrap process inside, so its command
+        # line with the host's paths is not in /proc/1/cmdline; when the worker dies, all inside do)
+        argv = [bwrap, "--unshare-pid", "--as-pid-1", "--unshare-net", "--unshare-ipc", "--unshare-uts", "--unshare-cgroup-try",
                 "--die-with-parent", "--new-session", "--clearenv", "--setenv", "PYTHONPATH", SITE,
                 "--setenv", "HOME", "/tmp", "--setenv", "LANG", "C.UTF-8", "--setenv", "PATH", "/usr/bin:/bin",
                 "--setenv", "PYTHONDONTWRITEBYTECODE", "1", "--setenv", "PYTHONHASHSEED", "0"]
         drop: list[str] = []
         if os.geteuid() == 0:
             uid = WORKER_UID_BASE + next(_uids) % (1 << 24)
-            argv += ["--cap-drop", "ALL", "--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID"]
+            # SETPCAP only so that the worker can empty its bounding set before it drops to the uid
+            argv += ["--cap-drop", "ALL", "--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID",
+                     "--cap-add", "CAP_SETPCAP"]
             drop = ["--drop-uid", str(uid)]
         else:
             argv += ["--unshare-user", "--disable-userns", "--uid", "65534", "--gid", "65534"]
-        program = seccomp_program()
+        program = seccomp_program(no_fork)
+        if program is None and no_fork:
+            raise RuntimeError("no cgroup budget can be made here and libseccomp is missing: "
+                               "nothing would bound a worker's processes in total")
         if program is not None:
             fd = os.memfd_create("seccomp")
             os.write(fd, program)
@@ -251,6 +286,9 @@ def sandbox_info() -> dict:
         info.update(seccomp=seccomp_program() is not None,
                     uid="per-worker" if os.geteuid() == 0 else "65534 in a user namespace",
                     namespaces=["pid", "net", "ipc", "uts", "mount"] + ([] if os.geteuid() == 0 else ["user"]))
+    from harness.budget import detect
+    plan = detect()
+    info["budget"] = f"cgroup {plan['kind']} per candidate" if plan else "no second process (seccomp)"
     return info
 
 

@@ -33,8 +33,8 @@ from typing import Any, Callable
 
 from harness.call_log import CallLog, attach_call_log, read_calls, summarize_calls
 
-__all__ = ["CallLog", "ChatClient", "LLMCallError", "attach_call_log", "estimate_prompt_tokens", "parse_content",
-           "read_calls", "summarize_calls"]
+__all__ = ["CallLog", "ChatClient", "LLMCallError", "TokenBudget", "attach_call_log", "estimate_prompt_tokens",
+           "parse_content", "read_calls", "share_budget", "summarize_calls"]
 
 MAX_BODY = 8 << 20  # bytes of a response body read at most
 ERROR_CHARS = 500  # error text kept per log line
@@ -49,6 +49,45 @@ class LLMCallError(RuntimeError):
     def __init__(self, message: str, status: str, attempts: int):
         super().__init__(message)
         self.status, self.attempts = status, attempts
+
+
+class TokenBudget:
+    """One spend cap shared by every client of a run (the reasoner and the adaptation agents):
+    tokens spent, tokens reserved by calls in flight, and the cap (None: no cap). Thread-safe."""
+
+    def __init__(self, cap: int | None = None):
+        if cap is not None and cap < 1:
+            raise ValueError(f"a spend cap must be at least 1 token (or none), got {cap}")
+        self.cap, self.spent, self.reserved = cap, 0, 0
+        self._lock = threading.Lock()
+
+    def reserve(self, need: int, est: int, max_tokens: int) -> str:
+        """Reserve ``need`` tokens; "" when granted, else the refusal (nothing reserved)."""
+        with self._lock:
+            if self.cap is not None and self.spent + self.reserved + need > self.cap:
+                return (f"spend cap of {self.cap} tokens (--max-tokens-total): {self.spent} spent, {self.reserved} "
+                        f"reserved by calls in flight, this call may take ~{need} (prompt ~{est} + max_tokens "
+                        f"{max_tokens})")
+            self.reserved += need
+        return ""
+
+    def settle(self, reserved: int, spent: int) -> None:
+        with self._lock:
+            self.reserved -= reserved
+            self.spent += spent
+
+    def to_json(self) -> dict:
+        with self._lock:
+            return {"cap": self.cap, "spent": self.spent}
+
+
+def share_budget(budget: TokenBudget, *users: Any) -> None:
+    """Point every LLM client among ``users`` (a ChatClient, or anything holding one as ``client`` /
+    ``chat``: OpenAIReasoner, LLMAgents) at one budget; other objects (offline stand-ins) are skipped."""
+    for u in users:
+        client = u if isinstance(u, ChatClient) else getattr(u, "client", None) or getattr(u, "chat", None)
+        if isinstance(client, ChatClient):
+            client.budget = budget
 
 
 class _AttemptFailed(Exception):
@@ -104,7 +143,8 @@ class ChatClient:
                  retries: int = 2, max_tokens: int = 1024, max_tokens_total: int | None = None,
                  backoff_s: float = 0.25, backoff_cap_s: float = 8.0, retry_after_cap_s: float = 30.0,
                  image_tokens: int = 300, log: CallLog | None = None, seed: int = 0,
-                 response_format: dict | None = None, sleep: Callable[[float], None] = time.sleep):
+                 response_format: dict | None = None, sleep: Callable[[float], None] = time.sleep,
+                 budget: TokenBudget | None = None, notify: Callable[[str], None] | None = None):
         if retries < 0 or timeout_s <= 0 or max_tokens < 1:
             raise ValueError(f"need retries >= 0, timeout_s > 0 and max_tokens >= 1; got retries={retries}, "
                              f"timeout_s={timeout_s}, max_tokens={max_tokens}")
@@ -113,7 +153,7 @@ class ChatClient:
                              f"({max_tokens}): no call could be made; raise the cap or lower max_tokens")
         self.base_url, self.model, self._key = base_url.rstrip("/"), model, api_key or None
         self.timeout_s, self.retries, self.max_tokens = timeout_s, retries, max_tokens
-        self.max_tokens_total = max_tokens_total
+        self.budget = budget if budget is not None else TokenBudget(max_tokens_total)
         self.backoff_s, self.backoff_cap_s, self.retry_after_cap_s = backoff_s, backoff_cap_s, retry_after_cap_s
         self.image_tokens = image_tokens
         self.response_format = {"type": "json_object"} if response_format is None else response_format
@@ -121,7 +161,8 @@ class ChatClient:
         self._sleep = sleep
         self._rng = random.Random(seed)
         self._lock = threading.Lock()
-        self._reserved = 0
+        self.notify = notify if notify is not None else _stderr_line
+        self._lost: int | None = None  # failed attempts since the connection was lost (None: it is up)
         self.usage = {"prompt_tokens": 0, "completion_tokens": 0, "requests": 0, "failures": 0}
 
     def __repr__(self) -> str:
@@ -156,6 +197,8 @@ class ChatClient:
                 self.log.write({**record, "status": exc.status, "latency_s": round(time.monotonic() - t0, 3),
                                 "prompt_tokens": exc.prompt, "completion_tokens": exc.completion,
                                 "tokens_estimated": exc.estimated, "error": self._redact(exc.error)[:ERROR_CHARS]})
+                if exc.status == "connection_error":
+                    self._connection(lost=True, role=role, error=exc.error)
                 if not exc.retry:
                     attempts = attempt
                     break
@@ -166,6 +209,7 @@ class ChatClient:
                                                     "Reply again with the corrected JSON object only."}]
                 continue
             self._settle(est, prompt, completion, failed=False)
+            self._connection(lost=False, role=role)
             self.log.write({**record, "status": "ok", "latency_s": round(time.monotonic() - t0, 3),
                             "prompt_tokens": prompt, "completion_tokens": completion,
                             "tokens_estimated": estimated, "error": ""})
@@ -243,21 +287,35 @@ class ChatClient:
             raise _failed("invalid", f"reply does not fit the schema{truncated}: {why}", content=text,
                           **tokens) from None
 
-    # ---- budget ----------------------------------------------------------------------------
-    def _reserve(self, est: int) -> str:
-        need = est + self.max_tokens
+    def _connection(self, lost: bool, role: str, error: str = "") -> None:
+        """One console line and one call-log event per episode of connection loss (and its end)."""
         with self._lock:
-            spent = self.usage["prompt_tokens"] + self.usage["completion_tokens"]
-            if self.max_tokens_total is not None and spent + self._reserved + need > self.max_tokens_total:
-                return (f"spend cap of {self.max_tokens_total} tokens: {spent} spent, {self._reserved} reserved "
-                        f"by calls in flight, this call may take ~{need} (prompt ~{est} + max_tokens "
-                        f"{self.max_tokens})")
-            self._reserved += need
-        return ""
+            was = self._lost
+            if lost:
+                self._lost = (was or 0) + 1
+            else:
+                self._lost = None
+        if lost and was is None:
+            self.log.write({"event": "connection_lost", "role": role, "model": self.model, "t": time.time(),
+                            "error": self._redact(error)[:ERROR_CHARS]})
+            self.notify(f"warning: {role}: lost the connection to {self.base_url} ({self._redact(error)[:120]}); "
+                        "its calls fail (and are recorded) until it answers again")
+        elif not lost and was is not None:
+            self.log.write({"event": "connection_restored", "role": role, "model": self.model, "t": time.time(),
+                            "failed_attempts": was})
+            self.notify(f"{role}: {self.base_url} answers again, after {was} failed attempt(s)")
+
+    # ---- budget ----------------------------------------------------------------------------
+    @property
+    def max_tokens_total(self) -> int | None:
+        return self.budget.cap
+
+    def _reserve(self, est: int) -> str:
+        return self.budget.reserve(est + self.max_tokens, est, self.max_tokens)
 
     def _settle(self, est: int, prompt: int, completion: int, failed: bool) -> None:
+        self.budget.settle(est + self.max_tokens, prompt + completion)
         with self._lock:
-            self._reserved -= est + self.max_tokens
             self.usage["prompt_tokens"] += prompt
             self.usage["completion_tokens"] += completion
             self.usage["failures"] += int(failed)
@@ -272,6 +330,11 @@ class ChatClient:
     def _redact(self, text: str) -> str:
         # An error page may echo the request headers: the key never reaches a log or a message.
         return text.replace(self._key, "<redacted>") if self._key else text
+
+
+def _stderr_line(text: str) -> None:
+    import sys
+    print(text, file=sys.stderr, flush=True)
 
 
 def _failed(status: str, error: str, *, retry: bool = True, retry_after: float | None = None,

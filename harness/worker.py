@@ -19,6 +19,7 @@ import os
 import pickle
 import sys
 import threading
+import time
 import traceback
 import types
 from concurrent.futures import ThreadPoolExecutor
@@ -116,29 +117,68 @@ def _load(msg: dict) -> dict:
     return {"type": "loaded", "digest": digest, "ok": True}
 
 
-def _call(msg: dict) -> None:
+def _call(digest: str, kind: str, call: dict) -> dict:
+    """One reset/step of a batch: its result entry (ok with state [and handoff], or the error)."""
     from harness import api
-    call_id = msg["call_id"]
-    path = _paths.get(msg["digest"])
+    call_id = call["call_id"]
+    path = _paths.get(digest)
     try:
-        module = _modules[msg["digest"]]
+        module = _modules[digest]
         reasoner = _Reasoner(call_id)
         out = {}
-        if msg["type"] == "reset":
-            state = module.reset(msg["task"], reasoner)
+        if kind == "reset":
+            state = module.reset(call["task"], reasoner)
         else:
-            handoff = api.check_handoff(module.step(pickle.loads(msg["state"]), msg["obs"], reasoner))
+            handoff = api.check_handoff(module.step(pickle.loads(call["state"]), call["obs"], reasoner))
             state, out["handoff"] = handoff.state, api.handoff_record(handoff)
         try:
             out["state"] = pickle.dumps(state)
         except Exception as e:
             raise TypeError(f"harness state is not picklable: {type(e).__name__}: {e}") from e
-        data = _pack({"type": "result", "call_id": call_id, "ok": True, **out})
-        if len(data) > MAX_FRAME:
-            raise MemoryError(f"result is {len(data)} bytes; the limit is {MAX_FRAME}")
+        if len(out["state"]) > MAX_FRAME:
+            raise MemoryError(f"harness state is {len(out['state'])} bytes; the limit is {MAX_FRAME}")
+        return {"call_id": call_id, "ok": True, **out}
     except BaseException as e:  # noqa: BLE001 - whatever the harness raises fails only this call
-        data = _pack({"type": "result", "call_id": call_id, "ok": False, "error": _describe(e, path)})
-    _send_bytes(data)
+        return {"call_id": call_id, "ok": False, "error": _describe(e, path)}
+
+
+class _Batch:
+    """All of this worker's calls at one boundary: run on the pool, answered in one "results"
+    message (or, when the parent asks with "flush", what is done so far and what is still running)."""
+
+    def __init__(self, msg: dict, pool: ThreadPoolExecutor):
+        self.id, self.lock = msg["batch_id"], threading.Lock()
+        self.todo = {c["call_id"]: c for c in msg["calls"]}  # not started
+        self.running: dict[int, float] = {}  # call_id -> start (monotonic)
+        self.done: list[dict] = []
+        self.left = len(self.todo)
+        for c in msg["calls"]:
+            pool.submit(self._run, msg["digest"], msg["kind"], c)
+
+    def _run(self, digest: str, kind: str, call: dict) -> None:
+        with self.lock:
+            if self.todo.pop(call["call_id"], None) is None:
+                return
+            self.running[call["call_id"]] = time.monotonic()
+        entry = _call(digest, kind, call)
+        with self.lock:
+            self.running.pop(call["call_id"], None)
+            self.done.append(entry)
+            self.left -= 1
+            if self.left == 0:
+                self._send()
+
+    def _send(self) -> None:
+        now = time.monotonic()
+        msg = {"type": "results", "batch_id": self.id, "results": self.done,
+               "running": [[k, now - t] for k, t in self.running.items()], "pending": list(self.todo)}
+        self.done = []
+        _send_bytes(_pack(msg))
+
+    def flush(self) -> None:
+        with self.lock:
+            if self.left:
+                self._send()
 
 
 def _audit(event: str, args) -> None:
@@ -169,16 +209,33 @@ def _limit(which: int, value: int, grace: int = 0) -> None:
         pass
 
 
+PR_CAPBSET_DROP, PR_SET_NO_NEW_PRIVS = 24, 38
+
+
 def _drop_privileges(uid: int | None) -> None:
-    """Become ``uid`` (if given) and verify that no capability is left; exit 70 if one is."""
+    """Empty the capability bounding set, forbid privilege gain (setuid binaries then run as the
+    caller), become ``uid`` (if given) and verify that no capability is left; exit 70 if one is."""
+    import ctypes
+    libc = ctypes.CDLL(None, use_errno=True)
+    if uid is not None:  # bwrap kept CAP_SETPCAP for this: the bounding set needs it to shrink
+        last = int(open("/proc/sys/kernel/cap_last_cap").read())
+        for cap in range(last + 1):
+            libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0)
+    libc.prctl(PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0)
     if uid is not None:
         os.setgroups([])
         os.setresgid(uid, uid, uid)
-        os.setresuid(uid, uid, uid)  # clears the permitted and effective sets: bwrap kept only SETUID/SETGID
+        os.setresuid(uid, uid, uid)  # clears the permitted and effective sets
+        header = (ctypes.c_uint32 * 2)(0x20080522, 0)  # _LINUX_CAPABILITY_VERSION_3, this process
+        if libc.capset(header, (ctypes.c_uint32 * 6)()) != 0:  # and the inheritable one
+            print(f"sandbox: capset failed (errno {ctypes.get_errno()})", file=sys.stderr)
+            os._exit(70)
     with open("/proc/self/status") as f:
         caps = {k: int(v, 16) for k, v in (line.split(":", 1) for line in f)
-                if k in ("CapPrm", "CapEff", "CapAmb")}
-    if any(caps.values()) or os.geteuid() == 0 or (uid is not None and os.getuid() != uid):
+                if k in ("CapPrm", "CapEff", "CapAmb") or (uid is not None and k in ("CapBnd", "CapInh"))}
+        f.seek(0)
+        nnp = next((line.split()[1] for line in f if line.startswith("NoNewPrivs:")), "1")
+    if any(caps.values()) or nnp != "1" or os.geteuid() == 0 or (uid is not None and os.getuid() != uid):
         print(f"sandbox: privileges remain after the drop (uid {os.getuid()}, {caps})", file=sys.stderr)
         os._exit(70)
 
@@ -225,7 +282,7 @@ def main() -> None:
     _limit(resource.RLIMIT_AS, args.memory_mb << 20)
     _limit(resource.RLIMIT_NOFILE, 64)
     _limit(resource.RLIMIT_CORE, 0)
-    _limit(resource.RLIMIT_FSIZE, args.log_bytes)
+    _limit(resource.RLIMIT_FSIZE, max(args.log_bytes, 64 << 20))  # its files: /tmp (a capped tmpfs) only
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the cap fails (EFBIG) instead of killing
     _limit(resource.RLIMIT_CPU, args.cpu_s, grace=1)  # SIGXCPU names the cause; SIGKILL a second later
     if args.sandboxed:  # the uid (or user namespace) is this worker's alone, so the count is its own
@@ -234,6 +291,7 @@ def main() -> None:
     pool = ThreadPoolExecutor(max_workers=max(1, args.concurrency))
     sys.addaudithook(_audit)
 
+    batch = None
     while True:
         head = proto_in.read(4)
         if len(head) < 4:
@@ -243,8 +301,11 @@ def main() -> None:
         kind = msg.get("type")
         if kind == "load":
             _send_bytes(_pack(_load(msg)))
-        elif kind in ("reset", "step"):
-            pool.submit(_call, msg)
+        elif kind == "batch":
+            batch = _Batch(msg, pool)
+        elif kind == "flush":
+            if batch is not None and batch.id == msg.get("batch_id"):
+                batch.flush()
         elif kind == "reply":
             slot = _asks.get(msg.get("ask_id"))
             if slot is not None:

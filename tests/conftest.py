@@ -1,13 +1,10 @@
-"""Test set-up: models from ../shared/menagerie when it exists (machines without internet)."""
+"""Test set-up. The Menagerie models come from the copy shipped in the package
+(envs_mjx/menagerie.py), as for a user; an explicit MENAGERIE_ROOT still overrides it."""
 
 import os
-from pathlib import Path
 
 import pytest
 
-_SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "menagerie"
-if "MENAGERIE_ROOT" not in os.environ and _SHARED.is_dir():
-    os.environ["MENAGERIE_ROOT"] = str(_SHARED)
 # MJX on a CPU needs an XLA flag before JAX starts (deep kinematic chains; see docs/architecture.md).
 from envs_mjx.jax_setup import CACHE_ENV, prepare_jax  # noqa: E402
 

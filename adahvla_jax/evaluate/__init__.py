@@ -44,11 +44,15 @@ class Run:
 
     def score(self, candidates: dict, outs: dict | None = None, show_progress: bool = True,
               label: str = "", seeds: dict | None = None, reasoners: dict | None = None,
-              repeats: dict | None = None) -> dict:
+              repeats: dict | None = None, shadows: dict | None = None, instances: dict | None = None) -> dict:
         """Score several harness revisions ({name: path}) in ONE batch; each gets its own results
         (and, where outs[name] is set, results.json + evidence/ there). ``seeds``, ``reasoners`` and
         ``repeats`` ({name: ...}) override the config's for some candidates, so that candidates of
-        several adaptation restarts share a batch; a rollout does not depend on what shares it."""
+        several adaptation restarts share a batch; a rollout does not depend on what shares it.
+        ``shadows`` ({name: the parent's path}) steps each named candidate's parent beside it on the
+        candidate's observations, and records where their decisions first differ in each outcome's
+        ``divergence`` (adahvla_jax.attribution). ``instances`` ({name: ids}) scores a candidate
+        on those instances of the split only (a race's stage)."""
         from adahvla_jax.engine import Item, run_batch
         from adahvla_jax.evidence import EvidenceLog
         from adahvla_jax.heads import describe_executor
@@ -58,53 +62,67 @@ class Run:
         from harness.sandbox import revision_digest
 
         cfg, outs, seeds, reasoners, repeats = self.config, outs or {}, seeds or {}, reasoners or {}, repeats or {}
+        shadows, instances = shadows or {}, instances or {}
         by_id = {i["id"]: i for i in self.suite["instances"]}
         options = harness_options(cfg.harness.ablate)
         items, revisions, names, digests = [], {}, [], {}
         for name, path in candidates.items():
             digest = revision_digest(Path(path).read_text())
             revisions[digest], digests[name] = str(path), digest
-            for r in range(repeats.get(name, cfg.rollout.repeats)):
-                for iid in self.instance_ids():
-                    items.append(Item(f"{name}/{digest[:12]}/{iid}/r{r}", digest, by_id[iid], r, options,
-                                      seeds.get(name), reasoners.get(name)))
+            shadow = None
+            if name in shadows:
+                shadow = revision_digest(Path(shadows[name]).read_text())
+                revisions[shadow] = str(shadows[name])
+            for seed, r in candidate_rollout(cfg.rollout, name, seeds, repeats).draws():
+                for iid in instances.get(name, self.instance_ids()):
+                    items.append(Item(f"{name}/{digest[:12]}/{iid}/s{seed}/r{r}", digest, by_id[iid], r, options,
+                                      seed, reasoners.get(name), shadow))
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
         from harness.call_log import attach_call_log
         calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]
-        evidence = EvidenceLog(dirs, items) if dirs and all(dirs) else None
+        level = getattr(cfg.rollout, "evidence", "frames")
+        evidence = EvidenceLog(dirs, items, level) if dirs and all(dirs) and level != "none" else None
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
-        total = min(cfg.rollout.max_decisions, self.world.max_decisions(self.suite))
         t0, timing = time.perf_counter(), {}
         from adahvla_jax.local_pool import run_split, shares
         remote = any(hasattr(r, "call_log") for r in [self.reasoner, *reasoners.values()])  # an LLM client
         want = cfg.rollout.local_processes or (0 if self.world.split_exact else 1)
         split = shares(cfg.env.backend, len(items), want, offline=not remote)
-        with bar(total, f"{label} x {len(items)}", "boundary", show_progress) as b:
-            progress = lambda R, n_active: b.update(1, active=n_active)  # noqa: E731
+        from harness.reasoners.openai_compat import fatal_reasoner
+        backends = [self.reasoner, *reasoners.values()]
+
+        with bar(len(items), label, "rollout", show_progress) as b:
+            def progress(R, n_active):  # after each boundary: rollouts ended so far; a dead reasoner stops the batch
+                b.to(len(items) - n_active, boundary=R)
+                fatal = fatal_reasoner(*backends)
+                if fatal is not None:
+                    raise fatal
             if split > 1:
                 outcomes, split = run_split(split, self.world, items, self.suite, cfg.env, self.executor, revisions,
                                      self.reasoner, cfg.rollout, dirs if evidence else None, progress, timing)
             else:
                 outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
                                      cfg.rollout, evidence, progress, timing)
+            b.to(len(items))  # the last rollouts end in the batch's finish, after the last boundary
         wall = time.perf_counter() - t0
         sandbox = sandbox_info() if cfg.rollout.sandbox == "auto" else {"mode": cfg.rollout.sandbox}
+        from adahvla_jax.provenance import provenance
+        made = provenance()
         timing["other (loop bookkeeping, summaries)"] = round(wall - sum(timing.values()), 3)
         out = {}
         for name in candidates:
             mine = [o for o, n in zip(outcomes, names) if n == name]
-            own = replace(cfg, rollout=replace(cfg.rollout, seed=seeds.get(name, cfg.rollout.seed),
-                                               repeats=repeats.get(name, cfg.rollout.repeats)))
+            own = replace(cfg, rollout=candidate_rollout(cfg.rollout, name, seeds, repeats))
             results = summarize(mine, own.rollout.repeats, self.world.metric_keys())
             results.update({"suite": self.suite["version"], "world": self.world.name, "split": cfg.split,
                             "harness": name, "harness_path": str(candidates[name]),
                             "harness_digest": digests[name], "wall_seconds": round(wall, 2), "timing": timing,
                             "batch": len(items), "config": to_json(own),
                             "executor": describe_executor(executor_name(cfg, self.world), self.executor)})
-            results["sandbox"], results["local_processes"] = sandbox, split
+            results["sandbox"], results["local_processes"], results["provenance"] = sandbox, split, made
             if calls is not None:  # the batch's reasoner calls: every candidate in it shared them
                 results["reasoner_calls"] = calls.summary()
             if outs.get(name):
@@ -116,11 +134,24 @@ class Run:
         return out
 
 
+def candidate_rollout(rollout, name: str, seeds: dict, repeats: dict):
+    """The rollout config one candidate of a batch is scored at: its own seed (an adaptation
+    restart's) and repeats where ``seeds`` / ``repeats`` name it."""
+    if name in seeds:
+        rollout = replace(rollout, seed=seeds[name], seeds=())
+    return replace(rollout, repeats=repeats.get(name, rollout.repeats))
+
+
 def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run:
     """Resolve a config: its world, suite and split, executor and reasoner (errors name the input)."""
     from adahvla_jax.engine import EVIDENCE_FRAMES, default_evidence_frames
     world = world_of(cfg.env.suite)
-    frames = cfg.rollout.evidence_frames or default_evidence_frames()
+    if reasoner is None:
+        reasoner = make_reasoner(cfg, world, api_key)
+    from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
+    # a VLM that is sent rendered frames: the evidence holds those (what the report shows is what it saw)
+    frames = cfg.rollout.evidence_frames or ("rendered" if wants_rendered_frames(reasoner) is not None
+                                             else default_evidence_frames())
     if frames not in EVIDENCE_FRAMES:
         raise ValueError(f"unknown evidence frames {frames!r}; known: {', '.join(EVIDENCE_FRAMES)}")
     cfg = replace(cfg, env=with_camera(cfg.env, world), rollout=replace(cfg.rollout, evidence_frames=frames),
@@ -133,7 +164,7 @@ def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run
     harness_options(cfg.harness.ablate)  # an unknown ablation fails here, before anything is built
     from adahvla_jax.heads import build_executor
     executor = build_executor(cfg, world, executor_name(cfg, world))
-    return Run(cfg, world, suite, executor, reasoner or make_reasoner(cfg, world, api_key))
+    return Run(cfg, world, suite, executor, reasoner)
 
 
 def executor_name(cfg: EvalConfig, world: World | None = None) -> str:
@@ -167,9 +198,9 @@ def make_reasoner(cfg: EvalConfig, world: World | None = None, api_key: str | No
 
 
 def evaluate(cfg: EvalConfig, out: Path | None = None, api_key: str | None = None,
-             show_progress: bool = True) -> dict:
+             show_progress: bool = True, reasoner=None) -> dict:
     """Evaluate cfg.harness.harness on cfg.split; writes results.json, evidence/ and a plot to out."""
-    run = build_run(cfg, api_key)
+    run = build_run(cfg, api_key, reasoner)
     name = cfg.harness.harness
     results = run.score({name: run.harness(name)}, {name: out}, show_progress=show_progress)[name]
     if out and cfg.process == 0 and run.world.plot:

@@ -46,9 +46,13 @@ class World:
     plot: str = ""  # "module:attr" (out folder, suite, results) -> None: the world's figure of a run
     compare_plot: str = ""  # "module:attr" (out folder, suite, instance ids, {label: run folder}) -> None
     prompts: str = ""  # folder of the reasoner prompts for this world (real VLM backends)
+    agent_prompts: str = ""  # folder under adapt/prompts/ (or a path) of the adaptation agents' prompts ("": name)
     policy_io: str = ""  # "module:attr" of the executors.base.PolicyIO a v2 policy gets here ("": none)
     split_exact: bool = False  # C engine: rollouts come out the same in a batch split over processes
     default_reasoner: str = "perceiving"  # the reasoner a run gets when it names none (a key of reasoners)
+    # proprioception / executor-feedback keys a harness receives here: which mechanism units can act
+    # (harness.mechanisms NEEDS); None: not declared, every unit is offered
+    offers: tuple | None = None
 
     def metric_keys(self) -> tuple:
         """Outcome metric names summarised after success (results keys minus the success rate)."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from adahvla_jax.sharding import local_mesh, shard
 from adahvla_jax.worlds.vision import looks
@@ -18,7 +19,12 @@ _PROGRAMS: dict = {}
 
 def first_tick_only(ctx: Context, t) -> Context:
     """The context's one-off flags (refresh, new query) hold for the segment's first tick only."""
-    return Context(refresh=ctx.refresh & (t == 0), new_query=ctx.new_query & (t == 0), n_frames=ctx.n_frames)
+    return ctx.replace(refresh=ctx.refresh & (t == 0), new_query=ctx.new_query & (t == 0))
+
+
+def live_context(ctx: Context, active) -> Context:
+    """The context with ``live`` set: which instances run this segment (executors.base.Context)."""
+    return ctx.replace(live=np.asarray(active, bool))
 
 
 def frame_and_init_programs(env):

@@ -6,7 +6,7 @@ wrappers (episode, auto-reset, domain randomisation) run it unchanged. ``envs_mj
 is the same task on the C engine, for training on a CPU host (it overrides ``_start``,
 ``_advance``, ``_kick`` and ``_read``, the only places the physics is touched).
 
-- Robot: the Menagerie ``go2_mjx.xml`` (found through mujoco-menagerie) on a floor plane, the same
+- Robot: the Menagerie ``go2_mjx.xml`` (shipped: envs_mjx.menagerie) on a floor plane, the same
   robot the navigation world steps. Training may use a coarser physics step (``sim_dt``) and
   floor-only contacts (``contacts="floor"``: no leg-leg pairs) for throughput; the policy is
   evaluated on the navigation world's model (0.002 s step, every contact) by

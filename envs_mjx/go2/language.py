@@ -25,7 +25,8 @@ _COLOR = "|".join(COLOR_NAMES)
 _CLASS = "|".join(sorted(CLASSES, key=len, reverse=True))
 _TARGET = rf"(?:the\s+)?(?P<color>{_COLOR})\s+(?P<cls>{_CLASS})"
 _PATTERNS = (
-    ("go_through", rf"(?:leave|exit)\s+the\s+[a-z ]+?\s+through\s+{_TARGET}"),
+    # a room of at most six words: an unbounded lazy run before "through" backtracks quadratically
+    ("go_through", rf"(?:leave|exit)\s+the\s+[a-z]+(?:\s[a-z]+){{0,5}}?\s+through\s+{_TARGET}"),
     ("go_through", rf"(?:go|walk|pass|head)\s+through\s+{_TARGET}"),
     ("stop_by", rf"(?:stop|wait|halt)\s+(?:by|at|next\s+to|near|beside|in\s+front\s+of)\s+{_TARGET}"),
     ("walk_to", rf"(?:walk|go|head|move|pass|approach)\s+(?:to(?:wards?)?|by|past|toward)?\s*{_TARGET}"),
@@ -48,8 +49,17 @@ class Clause:
         return f"{self.color} {self.cls}".strip()
 
 
+MAX_INSTRUCTION = 4000  # characters: twice the longest query a harness may hand over
+
+
 def parse_instruction(text: str) -> list[Clause]:
-    """Split an instruction into clauses, in order. Never raises."""
+    """Split an instruction into clauses, in order; linear in its length. Raises ValueError only for
+    a text longer than MAX_INSTRUCTION characters (a harness's query is at most 2000)."""
+    if len(text) > MAX_INSTRUCTION:
+        raise ValueError(f"instruction is {len(text)} characters; the limit is {MAX_INSTRUCTION}")
+    # one space for every run of whitespace: the patterns' adjacent \s+ / \s* then cannot backtrack
+    # over a long run (a query of 2000 spaces took seconds); single-spaced text is unchanged
+    text = " ".join(text.split())
     clauses: list[Clause] = []
     pending_turn = ""
     for raw in _SPLIT.split(text.lower()):

@@ -1,12 +1,14 @@
-"""The navila-lh suite (version 3): 89 long-horizon instances in four splits over procedural layouts.
+"""The navila-lh suite (version 4): 349 long-horizon instances in five splits over procedural layouts.
 
-Splits (``suite["splits"]``): ``adapt`` (24, what adaptation sees), ``dev`` (15, for tuning scenes,
-stand-ins or agents), ``test`` (40, final tables only) and ``adapt-v2`` (version 2's 10 adaptation
-instances, kept for comparison). A layout *family* is a room-graph shape (``layouts.SHAPES``); a
-layout is one family drawn with one seed (doorways, colours, landmarks). The test split's instances
-come from families that no adapt or dev instance uses (``FAMILIES``), and the dev and adapt splits'
-layouts are other draws than each other's, so neither tuning on dev nor adapting on adapt has seen
-a test room graph.
+Splits (``suite["splits"]``): ``adapt`` (260, the adaptation pool: what adaptation sees), ``dev``
+(15, for tuning scenes, stand-ins or agents), ``test`` (40, final tables only), ``adapt-ood``
+(version 3's 24 adaptation instances, from families the test never uses: an out-of-family check)
+and ``adapt-v2`` (version 2's 10 adaptation instances, kept for comparison). A layout *family* is a
+room-graph shape (``layouts.SHAPES``); a layout is one family drawn with one seed (doorways,
+colours, landmarks). The test split's instances come from families that no dev, adapt-ood or
+adapt-v2 instance uses (``FAMILIES``), so tuning on dev has not seen a test room graph; the
+adaptation pool is the paper's protocol, one distribution with disjoint instances: the test
+families on layouts that no other split uses.
 
 Every instance has at least one leg where context matters (each goal's ``hard`` lists them):
 ``out_of_view`` (the leg's target is outside the camera's field of view where the leg starts: the
@@ -16,16 +18,22 @@ judges from the wrong frame confuses them; layouts place such distractors on pur
 ``turn_door`` (a doorway reached right after a turn, whose approach frames the reasoner needs to
 confirm the passage).
 
-The suite is a versioned data file (``data/navila_lh_v3.json``) written by this module's generator;
+The suite is a versioned data file (``data/navila_lh_v4.json``) written by this module's generator;
 loading never regenerates it, so results stay comparable across versions of the generator.
-Version 3 keeps every record of version 2 (its 65 instances, 16 layouts, dev and test splits:
-the test tables of version 2 stay valid) and replaces the adaptation split: with the perceiving
-reasoner the Initial Harness scored 96.7 % on version 2's 10 adaptation instances x 3 repeats, so
-every adaptation search ended among tied candidates. Version 3's ``adapt`` split (``adapt_v3``)
-draws 24 instances from three new layouts each of the two larger adapt families (t-shape, corridor;
-never a test family), each instance with at least three context-heavy legs (Initial Harness,
-perceiving reasoner, 3 repeats: 87.5 %). Version 1 (50 instances, 10/40 split, no dev split, the
-same layouts for adapt and test) and version 2's data file are in git history.
+Version 4 keeps every record of version 3 (its 89 instances and 22 layouts, in order; its test,
+dev and adapt-v2 splits; its adapt split as ``adapt-ood``) and adds the adaptation pool
+(``adapt_pool``, ``POOL``): 13 new layouts of each of the five test families (seeds 1000 apart
+from every earlier layout's, each geometry unlike every earlier one), 4 instances on each as the
+test split has, made and accepted as the test split's are (``make_instance``, an instruction no
+other instance has; no minimum of context-heavy legs), ids nav-089 to nav-348. The 24-instance
+adaptation split could not see a 5-point gain (the paired SD between seeds is ~0.27 per instance:
+80 % power needs ~230 instances) and came from families the test never uses. The pool is stored
+in a seeded order (``envs_mjx.pools.balanced_order``) in which every prefix holds each family
+within one instance of its share (every 5th prefix exactly) and each family's layouts take turns:
+racing can score candidates on any prefix. ``generate_v3`` rebuilds version 3; version 3 changed
+only version 2's adaptation split (on which the Initial Harness scored 96.7 %); version 1 (50
+instances, 10/40 split, no dev split, the same layouts for adapt and test) and versions 2-3's data
+files are in git history.
 
     python -m envs_mjx.go2.suite --write     # regenerate the data file (changes the suite!)
 """
@@ -44,10 +52,11 @@ from envs_mjx.go2.constants import CAMERA_HFOV_DEG
 from envs_mjx.go2.layouts import make_layout
 from envs_mjx.go2.nav_task import (ROBOT_RADIUS, Geodesic, doorway_goal, landmark_goal, line_of_sight,
                                    segment_clearance)
+from envs_mjx.pools import balanced_order
 
 DATA = Path(__file__).parent / "data"
-SUITE_FILE = DATA / "navila_lh_v3.json"
-VERSION = "navila-lh/3"
+SUITE_FILE = DATA / "navila_lh_v4.json"
+VERSION = "navila-lh/4"
 SPLITS = {"adapt": 10, "dev": 15, "test": 40}  # version 2's instances per split, generated in this order
 # families apart, each side with small and large room graphs (2/4/6 rooms; 3/3/4/5/4)
 FAMILIES = {"adapt": ("two-rooms", "t-shape", "corridor"), "dev": ("two-rooms", "t-shape", "corridor"),
@@ -56,6 +65,10 @@ LAYOUTS_PER_FAMILY = {"adapt": 1, "dev": 1, "test": 2}
 # version 3's adaptation split (adapt_v3): the larger adapt room graphs, three new draws of each,
 # instances with at least three context-heavy legs
 ADAPT_V3 = {"n": 24, "families": ("t-shape", "corridor"), "layouts_per_family": 3, "min_hard": 3}
+# version 4's adaptation pool: the test FAMILIES, each drawn on layouts_per_family new layouts (seeds
+# seed_offset + 20 * family + k, apart from every earlier layout's), per_layout instances on each (as
+# many as the test split has per layout), accepted as the test split's are; stored in a balanced order
+POOL = {"families": FAMILIES["test"], "layouts_per_family": 13, "per_layout": 4, "seed_offset": 1000}
 LOOKALIKE_M = 2.0  # a same-coloured distractor this near the leg's straight path makes it a lookalike leg
 MAX_SIM_SECONDS, MAX_DECISIONS = 180.0, 128
 
@@ -251,12 +264,55 @@ def adapt_v3(seed: int, first_id: int, n: int, families, layouts_per_family: int
     return layouts, instances
 
 
-def generate(seed: int = 2026) -> dict:
+def generate_v3(seed: int = 2026) -> dict:
+    """Version 3 as its data file held it (version 4 keeps every one of its records)."""
     v2 = generate_v2(seed)
     layouts, instances = adapt_v3(seed, len(v2["instances"]), **ADAPT_V3)
     splits = {**v2["splits"], "adapt": sorted(i["id"] for i in instances), "adapt-v2": v2["splits"]["adapt"]}
-    return {**v2, "version": VERSION, "layouts": v2["layouts"] + layouts,
+    return {**v2, "version": "navila-lh/3", "layouts": v2["layouts"] + layouts,
             "instances": v2["instances"] + instances, "splits": splits}
+
+
+def _geometry(layout: dict) -> str:
+    return json.dumps({k: v for k, v in layout.items() if k != "name"}, sort_keys=True)
+
+
+def adapt_pool(seed: int, earlier: dict, families, layouts_per_family: int, per_layout: int, seed_offset: int):
+    """Version 4's adaptation pool: (layouts, instances, order). New draws of the test families,
+    each layout unlike every earlier one; instances as the test split's (make_instance, an
+    instruction no other instance has), ids after the earlier ones; ``order`` the pool's ids in
+    a seeded order whose every prefix is balanced across families and, within one, layouts."""
+    layouts = [make_layout(f"{family}-p{k}", family, seed + seed_offset + 20 * fi + k)
+               for fi, family in enumerate(families) for k in range(layouts_per_family)]
+    seen = {_geometry(lay) for lay in earlier["layouts"]}
+    for lay in layouts:
+        if _geometry(lay) in seen:
+            raise RuntimeError(f"pool layout {lay['name']} repeats an earlier layout; change seed_offset")
+        seen.add(_geometry(lay))
+    rng = np.random.default_rng([seed, len(SPLITS) + 1])
+    first, texts = len(earlier["instances"]), {i["instruction"] for i in earlier["instances"]}
+    instances, attempts = [], 0
+    while len(instances) < per_layout * len(layouts):
+        layout = layouts[len(instances) % len(layouts)]  # each layout gets its share
+        attempts += 1
+        if attempts > 200_000:
+            raise RuntimeError("instance generation for the adapt pool did not converge; check the layouts")
+        inst = make_instance(layout, rng, f"nav-{first + len(instances):03d}")
+        if inst is not None and inst["instruction"] not in texts:
+            instances.append(inst)
+            texts.add(inst["instruction"])
+    family = {lay["name"]: lay["family"] for lay in layouts}
+    order = balanced_order([(i["id"], family[i["layout"]], i["layout"]) for i in instances], [seed, 4])
+    return layouts, instances, order
+
+
+def generate(seed: int = 2026) -> dict:
+    v3 = generate_v3(seed)
+    layouts, instances, order = adapt_pool(seed, v3, **POOL)
+    splits = {"adapt": order, "adapt-ood": v3["splits"]["adapt"],
+              **{k: v for k, v in v3["splits"].items() if k != "adapt"}}
+    return {**v3, "version": VERSION, "layouts": v3["layouts"] + layouts,
+            "instances": v3["instances"] + instances, "splits": splits}
 
 
 @lru_cache(maxsize=None)

@@ -1,6 +1,6 @@
 """The Go2 navigation scene as MJCF: one slot structure for every layout, two body modes.
 
-- ``go2``: the Menagerie Go2 (``go2_mjx.xml``, found through ``mujoco-menagerie``) on a floor,
+- ``go2``: the Menagerie Go2 (``go2_mjx.xml``, shipped in the package: ``envs_mjx.menagerie``) on a floor,
   12 position actuators driven at 50 Hz.
 - ``base``: the Go2 trunk (its collision spheres and the whole robot's mass) on planar x / y / yaw
   joints with velocity servos: the same layouts, camera and wall collisions, no legs.

@@ -1,14 +1,24 @@
-"""The arena-lh-l1 / arena-lh-l2 suites: 65 long-horizon table-top instances each, in three splits.
+"""The arena-lh-l1 / arena-lh-l2 suites: 325 long-horizon table-top instances each, in four splits.
 
-Splits (``suite["splits"]``): ``adapt`` (10) and ``test`` (40), drawn from one seed, and ``dev``
-(15 further instances from another seed, DEV_SEED_OFFSET apart) for tuning scenes, stand-ins or
-agents; the test split makes the final tables only. L1 version 2 and L2 version 3 added the dev
-split to L1 version 1 and L2 version 2 (their adapt and test instances are unchanged).
+Splits (``suite["splits"]``): ``adapt`` (260, the adaptation pool: what adaptation sees), ``dev``
+(15, for tuning scenes, stand-ins or agents), ``test`` (40, final tables only) and the earlier
+versions' 10 adaptation instances (``adapt-v2`` in L1, ``adapt-v3`` in L2; ``old_adapt_split``),
+kept for comparison. The base draw (``generate``: 50 instances from one seed, 10 adapt / 40 test by
+a seeded permutation, 15 dev from a seed DEV_SEED_OFFSET apart) holds, record for record, what L1
+version 2 and L2 version 3 held. L1 version 3 and L2 version 4 add the adaptation pool
+(``adapt_pool``): N_POOL draws of the same generator from a seed POOL_SEED_OFFSET apart, accepted as
+the test split's are, each on a *scene* (the set of six objects on the table) and with an
+instruction that no base instance has, ids after the base ones. A *family* (``pool_family``) is L1's
+number of skills (2 or 3) or L2's workflow kind (drawer_in, drawer_out, swap, clear_stack,
+chain_drawer); the pool has the test split's families in the generator's proportions and is stored
+in a seeded order in which every prefix holds each family within one instance of its share
+(``envs_mjx.pools.balanced_order``), so racing can score candidates on any prefix. Ten adaptation
+instances could not see a 5-point gain (80 % power needs ~230).
 
 In the style of VLA-Arena's Long Horizon levels: L1 chains 2-3 independent pick-and-place skills
 (any order works); L2 are longer workflows, 3-4 stages with 2-3 objects moved, whose stages depend
 on each other (open the drawer before putting the egg in and close it after; take the mango out of
-the box before putting the peach in). L2 is version 2: version 1 had 2-3 stages with one or two
+the box before putting the peach in). These workflows came with L2 version 2: version 1 had 2-3 stages with one or two
 objects moved, as many skills as L1, and was no harder for a harness that got its stages right.
 Each instance is a versioned data file entry written by this deterministic generator; loading
 never regenerates, so results stay comparable across generator versions.
@@ -27,13 +37,17 @@ from pathlib import Path
 import numpy as np
 
 from envs_mjx.panda import constants as C
+from envs_mjx.pools import balanced_order
 
 DATA = Path(__file__).parent / "data"
 SUITES = ("arena-lh-l1", "arena-lh-l2")
 N_INSTANCES, N_ADAPT, N_DEV = 50, 10, 15  # N_INSTANCES: adapt + test
 SEEDS = {"arena-lh-l1": 2027, "arena-lh-l2": 3027}
 DEV_SEED_OFFSET = 500
-VERSIONS = {"arena-lh-l1": 2, "arena-lh-l2": 3}
+# the adaptation pool: N_POOL further draws (seed POOL_SEED_OFFSET apart) on scenes (object sets) that
+# no earlier instance has, in a balanced order (see pool_family)
+N_POOL, POOL_SEED_OFFSET = 260, 700
+VERSIONS = {"arena-lh-l1": 3, "arena-lh-l2": 4}
 
 
 def version(name: str) -> str:
@@ -248,6 +262,8 @@ def make_instance(level: str, rng, iid: str) -> dict | None:
 
 
 def generate(name: str, seed: int | None = None) -> dict:
+    """The base draw: adapt (10) and test (40) from one seed, dev (15) from another; what earlier
+    versions held and what the demonstration draws use. The data file is ``generate_suite``'s."""
     seed = SEEDS[name] if seed is None else seed
     rng = np.random.default_rng(seed)
     prefix = "l1" if name.endswith("l1") else "l2"
@@ -275,6 +291,59 @@ def generate(name: str, seed: int | None = None) -> dict:
             "instances": instances, "splits": {"adapt": adapt, "dev": dev, "test": test}}
 
 
+def scene(inst: dict) -> frozenset:
+    """An instance's scene: the set of objects on the table."""
+    return frozenset(o["name"] for o in inst["objects"])
+
+
+def pool_family(inst: dict) -> str:
+    """The task family a record was drawn from: L1 by its number of skills, L2 by its workflow
+    (read from the stage structure ``_l2`` writes; each kind has its own)."""
+    st = inst["stages"]
+    if inst["level"] == "arena-lh-l1":
+        return f"{len(st)}-skill"
+    if inst["drawer"] > 0:
+        return "chain_drawer"
+    if st[0]["text"] == "open the drawer":
+        return "drawer_out" if st[1]["text"].startswith("take the") else "drawer_in"
+    return "clear_stack" if "off the plate" in st[0]["text"] else "swap"
+
+
+def adapt_pool(name: str, seed: int, earlier: list[dict]) -> tuple[list[dict], list[str]]:
+    """(instances, order): N_POOL draws of the test split's generator from their own seed, accepted
+    as the test split's are (any instance make_instance gives) when neither its scene nor its
+    instruction is an earlier instance's; ``order`` their ids, every prefix balanced across pool
+    families. Pool instances may share a wording among themselves (test instances do): L2's short
+    workflows have few, and a pool-wide unique-instruction rule would shrink their share below
+    the test split's."""
+    prefix = "l1" if name.endswith("l1") else "l2"
+    rng, instances, attempts = np.random.default_rng(seed + POOL_SEED_OFFSET), [], 0
+    scenes, texts = {scene(i) for i in earlier}, {i["instruction"] for i in earlier}
+    while len(instances) < N_POOL:
+        attempts += 1
+        if attempts > 50_000:
+            raise RuntimeError("adapt pool generation did not converge")
+        inst = make_instance(name, rng, f"{prefix}-{len(earlier) + len(instances):03d}")
+        if inst is not None and scene(inst) not in scenes and inst["instruction"] not in texts:
+            instances.append(inst)
+    order = balanced_order([(i["id"], pool_family(i), "") for i in instances], seed + POOL_SEED_OFFSET + 1)
+    return instances, order
+
+
+def generate_suite(name: str, seed: int | None = None) -> dict:
+    """The current version's data: the base draw, its adapt split kept as ``adapt-v{N-1}``, and the
+    adaptation pool as ``adapt``."""
+    base = generate(name, seed)
+    instances, order = adapt_pool(name, base["seed"], base["instances"])
+    sp = base["splits"]
+    return {**base, "instances": base["instances"] + instances,
+            "splits": {"adapt": order, "dev": sp["dev"], "test": sp["test"], old_adapt_split(name): sp["adapt"]}}
+
+
+def old_adapt_split(name: str) -> str:
+    return f"adapt-v{VERSIONS[name] - 1}"
+
+
 @lru_cache(maxsize=None)
 def load(name: str, path: str | None = None) -> dict:
     p = Path(path) if path else suite_file(name)
@@ -300,7 +369,7 @@ def main(argv=None):
     ap.add_argument("--write", action="store_true", help="regenerate the data files")
     args = ap.parse_args(argv)
     for name in SUITES:
-        data = generate(name)
+        data = generate_suite(name)
         if args.write:
             DATA.mkdir(exist_ok=True)
             suite_file(name).write_text(json.dumps(data, indent=1))

@@ -1,9 +1,9 @@
 """The Panda table-top scene as MJCF: one slot structure for every instance.
 
 Built from the Menagerie ``mjx_scene.xml`` (``mjx_panda.xml`` on a plane; primitive collision
-geometry), found through ``mujoco-menagerie``. Added: a table top (the scene's plane collides, a
-box is what cameras see), typed free-body object slots, three containers (plate, bowl, open box)
-and a cabinet whose drawer slides on a joint.
+geometry), from ``envs_mjx.menagerie`` (shipped in the package). Added: a table top (the
+scene's plane collides, a box is what cameras see), typed free-body object slots, three containers
+(plate, bowl, open box) and a cabinet whose drawer slides on a joint.
 
 Why the structure looks like this:
 - MJX enumerates candidate contact pairs at put_model time from contype/conaffinity, so the pair

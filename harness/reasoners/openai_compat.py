@@ -16,11 +16,13 @@ from typing import Any
 import cv2
 import numpy as np
 
-from harness.api import REASONER_KINDS, ReasonerError
-from harness.llm import CallLog, ChatClient, LLMCallError
+from harness.api import REASONER_KINDS, ReasonerError, ReasonerFatal
+from harness.llm import CallLog, ChatClient, LLMCallError, TokenBudget
 from harness.reasoners.base import FrameView
 from harness.reasoners.schema import validate_reply
 
+FATAL_STATUSES = ("http_401", "http_403", "http_404", "refused_by_cap")
+_NO_MODEL = ("model not found", "model_not_found", "does not exist", "unknown model", "no such model")
 PROMPTS_DIR = Path(__file__).resolve().parent.parent / "prompts"
 WORLDS = ("navigation", "tabletop")
 
@@ -31,6 +33,18 @@ def prompts_dir(world: str) -> Path:
         raise ValueError(f"no reasoner prompts for world {world!r}; known: {', '.join(WORLDS)} "
                          "(or pass prompts=<folder holding plan.md, goal_status.md, task_status.md>)")
     return PROMPTS_DIR / world
+
+
+def is_fatal(exc: LLMCallError) -> bool:
+    """A failure no retry at a later decision can fix: the key (401, 403), the endpoint or the model
+    (404, or a server's "model not found" under another code), the spend cap."""
+    text = str(exc).lower()
+    return exc.status in FATAL_STATUSES or (exc.status.startswith("http_4") and any(m in text for m in _NO_MODEL))
+
+
+def fatal_reasoner(*backends) -> ReasonerFatal | None:
+    """The first fatal error among these reasoner backends (None: none has one)."""
+    return next((b.fatal for b in backends if isinstance(getattr(b, "fatal", None), ReasonerFatal)), None)
 
 
 def _json_default(value: Any) -> Any:
@@ -75,7 +89,7 @@ class OpenAIReasoner:
                  prompts: Path | str | None = None, world: str = "navigation", backoff_s: float = 0.25,
                  max_tokens_total: int | None = None, retry_after_cap_s: float = 30.0,
                  image_tokens: int = 300, call_log: CallLog | None = None, seed: int = 0,
-                 frame_size: tuple[int, int] | None = (320, 240)):
+                 frame_size: tuple[int, int] | None = (320, 240), budget: TokenBudget | None = None):
         if image_size < 1:
             raise ValueError(f"need image_size >= 1, got {image_size}")
         folder = Path(prompts) if prompts is not None else prompts_dir(world)
@@ -89,7 +103,8 @@ class OpenAIReasoner:
         self.client = ChatClient(base_url, model, api_key, timeout_s=timeout_s, retries=retries,
                                  max_tokens=max_tokens, max_tokens_total=max_tokens_total, backoff_s=backoff_s,
                                  backoff_cap_s=2.0, retry_after_cap_s=retry_after_cap_s,
-                                 image_tokens=image_tokens, log=call_log, seed=seed)
+                                 image_tokens=image_tokens, log=call_log, seed=seed, budget=budget)
+        self.fatal: ReasonerFatal | None = None  # set once: later asks fail at once, without a request
 
     base_url = property(lambda self: self.client.base_url)
     model = property(lambda self: self.client.model)
@@ -110,14 +125,22 @@ class OpenAIReasoner:
                truth: dict | None = None) -> dict:
         """Ask ``kind`` about ``payload`` and ``frames``; return the validated reply dict.
 
-        Raises ValueError for an unknown kind and ReasonerError once the call has failed.
+        Raises ValueError for an unknown kind and ReasonerError once the call has failed;
+        ReasonerFatal (a ReasonerError) where no later call can succeed (see :func:`is_fatal`), and
+        for every ask after that one, without sending it.
         """
         if kind not in self._prompts:
             raise ValueError(f"unknown reasoner kind {kind!r}; known kinds: {', '.join(REASONER_KINDS)}")
+        if self.fatal is not None:
+            raise self.fatal
         try:
             return self.client.complete(kind, self._messages(kind, payload, frames),
                                         lambda reply: validate_reply(kind, reply), key=key)
         except LLMCallError as exc:
+            if is_fatal(exc):
+                self.fatal = ReasonerFatal(f"the reasoner at {self.base_url} (model {self.model!r}) cannot answer: "
+                                           f"{str(exc)[:300]}")
+                raise self.fatal from None
             raise ReasonerError(f"reasoner {exc}") from None
 
     def _messages(self, kind: str, payload: dict, frames: list[FrameView]) -> list[dict]:

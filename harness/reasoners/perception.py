@@ -145,15 +145,26 @@ class Perceiver:
         self._fresh_cache()
 
     def answer(self, kind: str, payload: dict, frames: list, key: str, truth: dict | None = None) -> dict:
+        """``key`` names the rollout's draw (instance, seed, repeat; engine.draw_key): every
+        misjudgement is drawn from it and the view, so the same view errs alike within a rollout
+        and in a parent and child on the same draw, and independently across draws."""
         if kind == "plan":
             return self.planner._plan(payload["instruction"])
         if not frames:
             raise ValueError(f"{kind} needs at least one frame (payload 'frames': [R_i, ...])")
+        me = self._for_draw(key) if key else self
         if kind == "goal_status":
-            return self._goal_status(payload["goal"], frames)
+            return me._goal_status(payload["goal"], frames)
         if kind == "task_status":
-            return self._task_status(payload["remaining"], frames)
+            return me._task_status(payload["remaining"], frames)
         raise ValueError(f"unknown reasoner query {kind!r}")
+
+    def _for_draw(self, key: str) -> "Perceiver":
+        """This reasoner with its noise keyed by (seed, draw); the frame cache and its lock are shared."""
+        me = object.__new__(type(self))
+        me.__dict__.update(self.__dict__)
+        me.seed = (self.seed, key)
+        return me
 
     def _blobs(self, frame) -> dict:
         """The frame's blobs by semantic code, found once per frame: each call gets its own copies

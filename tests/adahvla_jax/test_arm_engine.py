@@ -92,7 +92,7 @@ def test_mjx_segment_compiles_once_and_matches_the_c_engine():
 def test_a_rollout_does_not_depend_on_its_batch(executor):
     """Scored alone (20 rollouts) or beside another revision (40), the same instance, repeat and
     seed roll out bit for bit the same: every float of the outcome matches."""
-    cfg = EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt",
+    cfg = EvalConfig(env=EnvConfig(suite="arena-lh-l1", width=32, height=24), split="adapt", limit=10,
                               executor=ExecutorConfig(name=executor),
                               rollout=RolloutConfig(repeats=2, max_decisions=8))
     initial = registry.resolve_harness("initial", get_world("tabletop"))

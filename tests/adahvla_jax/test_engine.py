@@ -69,7 +69,9 @@ def test_failing_harnesses_fail_only_their_own_instances(tmp_path):
     assert all("boom in step" in o.reason for o in by_rev[digest["raises"]])
     assert all("Handoff" in o.reason for o in by_rev[digest["garbage"]])
     hung = by_rev[digest["hangs"]]
-    assert all(o.status == "failed" and "timeout" in o.reason and "R_1" in o.reason for o in hung)
+    # stopped at R_1 by its step timeout or, on a loaded host, by its wall share running out first
+    assert all(o.status == "failed" and ("timeout" in o.reason or "budget:" in o.reason) and "R_1" in o.reason
+               for o in hung)
     assert all(o.reason.startswith("harness step failed") for o in hung)
 
 

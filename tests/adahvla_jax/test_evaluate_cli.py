@@ -15,9 +15,9 @@ def test_evaluate_writes_results_evidence_and_plot(tmp_path, capsys):
     assert rc == 0
     res = json.loads((out / "results.json").read_text())
     assert 0.0 <= res["success_rate"] <= 1.0 and "success_rate_sd" in res
-    for k in ("spl", "navigation_error", "oracle_success", "path_length", "per_repeat", "per_instance"):
+    for k in ("spl", "navigation_error", "oracle_success", "path_length", "per_draw", "per_instance"):
         assert k in res
-    assert len(res["per_repeat"]) == 2 and len(res["per_instance"]) == 4
+    assert len(res["per_draw"]) == 2 and len(res["per_instance"]) == 4
     assert res["config"]["env"]["width"] == 16 and res["config"]["rollout"]["repeats"] == 2
     files = sorted((out / "evidence").glob("*.msgpack"))
     assert len(files) == 4
@@ -59,7 +59,7 @@ def test_an_unusable_out_folder_is_refused_before_any_rollout(tmp_path, capsys):
     f = tmp_path / "file"
     f.write_text("x")
     assert cli.main(["--out", str(f), "--no-progress"]) == 2
-    assert "is an existing file" in capsys.readouterr().err
+    assert "is a file, not a folder" in capsys.readouterr().err
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o500)

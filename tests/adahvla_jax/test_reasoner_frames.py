@@ -101,10 +101,11 @@ def test_the_openai_reasoner_asks_for_frames_at_the_reasoners_size():
 
 def test_a_real_vlm_is_sent_320x240_jpegs(server, tmp_path):
     """End to end, navigation on the C engine: every image the OpenAI-compatible server receives
-    is a 320x240 JPEG of the renderer (every ask is refused: the harness holds, the frames go out)."""
+    is a 320x240 JPEG of the renderer (every ask is refused with a 400, which is not fatal as a 401
+    is: the harness holds, the frames go out)."""
     from adahvla_jax.config import EnvConfig, EvalConfig, HarnessConfig, RolloutConfig
     from adahvla_jax.evaluate import evaluate
-    server.set(http_error(401))
+    server.set(http_error(400))
     cfg = EvalConfig(env=EnvConfig(suite="navila-lh", backend="mujoco"), split="adapt",
                      harness=HarnessConfig(reasoner="openai", base_url=server.url, model="fake-model"),
                      rollout=RolloutConfig(repeats=1, max_decisions=3, evidence_frames="raycast"), limit=1)

@@ -60,16 +60,20 @@ def test_adapt_runs_on_a_registered_world_end_to_end(tmp_path):
     p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr[-2000:]
     top = json.loads((out / "selected.json").read_text())
-    assert top["suite"] == "fake-lh" and 0.0 <= top["success_rate"] <= 1.0
+    assert top["suite"] == "fake-lh"
     graph = json.loads((out / "restart_0" / "graph.json").read_text())
     assert graph["done"] and len(graph["nodes"]) >= 2 and (out / "report.html").exists()
-    assert "test split:" in p.stderr and "adapt split:" in p.stderr  # every phase shows progress, the test-split scoring too
+    assert "test split:" in p.stderr and "adapt pool, stage 1:" in p.stderr  # every phase shows progress, the test-split scoring too
     # the reference rows: Single VLA, Initial, Adapted and the oracle ceiling, each with its interval
     ref = top["reference"]
     assert set(ref["success_rate"]) == {"Single VLA", "Initial", "Adapted", "oracle ceiling"}
     for r in ref["success_rate"].values():
         assert r["low"] <= r["success_rate"] <= r["high"] and r["n"] == len(load_suite("fake-lh")["splits"]["test"])
     assert "Initial - Adapted" not in ref["differences"] and "Adapted - Initial" in ref["differences"]
+    sr = {k: r["success_rate"] for k, r in ref["success_rate"].items()}
+    assert sr["Adapted"] == top["success_rate"]  # one restart: the selected harness is the Adapted row
+    assert sr["Single VLA"] < sr["Initial"] <= sr["oracle ceiling"]  # the plan helps; the ceiling bounds it
+    assert "held-out test" in p.stdout and "Adapted - Initial" in p.stdout  # the console's closing table
     html = (out / "report.html").read_text()
     assert "against the baselines and the ceiling" in html and "oracle ceiling" in html
     assert "<h2>Frames of " in html and "data:image/jpeg;base64," in html  # the selected harness's evidence frames

@@ -9,7 +9,7 @@ import pytest
 
 from adapt.edit_space import apply_edits, space
 from adapt.ranking import hypotheses, rank
-from adapt.stats import paired_bootstrap, per_instance, wilson
+from adahvla_jax.stats import paired_difference, per_instance, rows, wilson
 
 REVISIONS = Path(__file__).resolve().parents[2] / "harness" / "revisions"
 INITIAL = ("initial_nav.py", "initial_arm.py")
@@ -114,26 +114,27 @@ def test_ranking_follows_the_evidence_not_a_fixed_order():
     assert early[0][1].name != thrash[0][1].name
 
 
-def test_paired_bootstrap_known_cases():
-    a = {f"i{k}": float(k % 2) for k in range(40)}
-    same = paired_bootstrap(a, dict(a))
+def test_paired_difference_known_cases():
+    a = {f"i{k}": {(0, 0): float(k % 2)} for k in range(40)}
+    same = paired_difference(a, dict(a))
     assert same["diff"] == 0 and same["low"] == 0 and same["high"] == 0 and not same["excludes_zero"]
-    gain = {k: 1.0 for k in a}  # 20 more successes out of 40
-    g = paired_bootstrap(a, gain)
+    gain = {k: {(0, 0): 1.0} for k in a}  # 20 more successes out of 40
+    g = paired_difference(a, gain)
     assert g["diff"] == pytest.approx(0.5) and g["low"] > 0.3 and g["excludes_zero"]
-    assert paired_bootstrap(a, gain) == g  # a fixed seed: the same interval every time
-    loss = paired_bootstrap(gain, a)
+    assert paired_difference(a, gain) == g  # a fixed seed: the same interval every time
+    loss = paired_difference(gain, a)
     assert loss["high"] < 0 and loss["excludes_zero"]
-    noisy = {k: (1.0 if k in ("i0", "i2") else v) for k, v in a.items()}  # one instance better
-    assert not paired_bootstrap(a, noisy)["excludes_zero"]
-    with pytest.raises(ValueError, match="share no scored test instance"):
-        paired_bootstrap({"x": 1.0}, {"y": 1.0})
+    noisy = {k: ({(0, 0): 1.0} if k in ("i0", "i2") else v) for k, v in a.items()}  # one instance better
+    assert not paired_difference(a, noisy)["excludes_zero"]
+    with pytest.raises(ValueError, match="share no scored instance"):
+        paired_difference({"x": {(0, 0): 1.0}}, {"y": {(0, 0): 1.0}})
 
 
-def test_per_instance_averages_repeats_and_counts_failures_as_misses():
-    outs = [{"instance_id": "a", "metrics": {"success": True}}, {"instance_id": "a", "metrics": {"success": False}},
-            {"instance_id": "b", "metrics": {}, "status": "failed"}]
-    assert per_instance(outs) == {"a": 0.5, "b": 0.0}
+def test_per_instance_averages_draws_and_counts_failures_as_misses():
+    outs = [{"instance_id": "a", "repeat": 0, "metrics": {"success": True}},
+            {"instance_id": "a", "repeat": 1, "metrics": {"success": False}},
+            {"instance_id": "b", "repeat": 0, "metrics": {}, "status": "failed"}]
+    assert per_instance(rows(outs)) == {"a": 0.5, "b": 0.0}
 
 
 def test_wilson_interval():

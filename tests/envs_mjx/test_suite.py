@@ -1,5 +1,8 @@
+import collections
 import hashlib
 import json
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,6 +12,7 @@ from envs_mjx.go2 import suite
 from envs_mjx.go2.language import parse_instruction
 from envs_mjx.go2.layouts import check_layout, make_layout
 from envs_mjx.go2.nav_task import episode_metrics, goal_progress
+from envs_mjx.pools import balanced_order, prefix_imbalance
 
 
 @pytest.mark.slow
@@ -19,10 +23,10 @@ def test_data_file_is_the_generator_output():
 
 def test_suite_shape():
     d = suite.load()
-    assert d["version"] == suite.VERSION == "navila-lh/3"
-    assert len(d["instances"]) == 89
+    assert d["version"] == suite.VERSION == "navila-lh/4"
+    assert len(d["instances"]) == 349
     sp = d["splits"]
-    assert [len(sp[k]) for k in ("adapt", "dev", "test", "adapt-v2")] == [24, 15, 40, 10]
+    assert [len(sp[k]) for k in ("adapt", "adapt-ood", "dev", "test", "adapt-v2")] == [260, 24, 15, 40, 10]
     assert len({i["layout"] for i in d["instances"]}) >= 6
     for inst in d["instances"]:
         assert len(inst["goals"]) >= 3
@@ -33,37 +37,55 @@ def test_suite_shape():
         names = [f"{g['color']} {g['cls']}" for g in inst["goals"]]
         text = inst["instruction"].lower()
         assert [text.index(n) for n in names] == sorted(text.index(n) for n in names)
+    assert len({i["instruction"] for i in d["instances"]}) == len(d["instances"])
+
+
+def _layouts_and_families(d):
+    layout_of = {i["id"]: i["layout"] for i in d["instances"]}
+    family = {lay["name"]: lay["family"] for lay in d["layouts"]}
+    layouts = {k: {layout_of[i] for i in v} for k, v in d["splits"].items()}
+    return layouts, {k: {family[n] for n in v} for k, v in layouts.items()}
 
 
 def test_splits_are_disjoint_and_test_families_are_unseen():
     d = suite.load()
     sp = d["splits"]
-    assert set(sp) == {"adapt", "dev", "test", "adapt-v2"}
+    assert set(sp) == {"adapt", "adapt-ood", "dev", "test", "adapt-v2"}
     ids = [i for s in sp.values() for i in s]
     assert len(ids) == len(set(ids)) and set(ids) == {i["id"] for i in d["instances"]}
-    layout_of = {i["id"]: i["layout"] for i in d["instances"]}
-    family = {lay["name"]: lay["family"] for lay in d["layouts"]}
-    layouts = {k: {layout_of[i] for i in v} for k, v in sp.items()}
-    families = {k: {family[n] for n in v} for k, v in layouts.items()}
-    assert not families["test"] & (families["adapt"] | families["dev"])  # no test room graph seen before
-    assert not layouts["dev"] & layouts["adapt"]  # dev: separate layouts
-    assert not layouts["adapt"] & (layouts["adapt-v2"] | layouts["test"])  # version 3's adapt: new draws
+    assert len({lay["name"] for lay in d["layouts"]}) == len(d["layouts"])
+    layouts, families = _layouts_and_families(d)
+    ood = families["adapt-ood"] | families["dev"] | families["adapt-v2"]
+    assert not families["test"] & ood  # no test room graph seen in tuning or out-of-family adaptation
+    assert families["adapt"] == families["test"]  # the pool: the test distribution ...
+    others = set().union(*(v for k, v in layouts.items() if k != "adapt"))
+    assert not layouts["adapt"] & others  # ... on layouts no other split uses
+    assert not layouts["dev"] & (layouts["adapt-ood"] | layouts["adapt-v2"])  # dev: separate layouts
+    assert not layouts["adapt-ood"] & (layouts["adapt-v2"] | layouts["test"])  # version 3's adapt: new draws
     assert len(families["test"]) >= 4
     for k, v in sp.items():  # every kind of context-heavy leg in every split
         tags = {t for i in d["instances"] if i["id"] in v for g in i["goals"] for t in g["hard"]}
         assert tags == {"out_of_view", "lookalike", "turn_door"}, (k, tags)
 
 
+def test_pool_layouts_are_new_geometry():
+    d = suite.load()
+    geometry = [suite._geometry(lay) for lay in d["layouts"]]
+    assert len(set(geometry)) == len(geometry)  # no pool layout repeats an earlier one under a new name
+
+
 # sha256 of the test split's records (ids, instances, their layouts, the episode limits) in version 2,
-# the version whose test tables docs/results.md reports: a suite version must leave them as they are
+# the version whose test tables docs/results.md reports, and of the dev split's: a suite version must
+# leave them as they are
 TEST_SPLIT_V2 = "c23a09e72831650881b14929f661b22f7b325edee0dd2b286aa28aa34f34d105"
+DEV_SPLIT_V2 = "b1784eecca578f4f5ead008a5cecd5469f075a92bdcdd4a3c64356c33011588f"
 
 
-def _test_split_digest(d: dict) -> str:
+def _split_digest(d: dict, split: str = "test") -> str:
     by = {i["id"]: i for i in d["instances"]}
-    test = [by[i] for i in d["splits"]["test"]]
+    test = [by[i] for i in d["splits"][split]]
     layouts = {lay["name"]: lay for lay in d["layouts"]}
-    doc = {"ids": d["splits"]["test"], "instances": test,
+    doc = {"ids": d["splits"][split], "instances": test,
            "layouts": [layouts[n] for n in sorted({i["layout"] for i in test})],
            "limits": [d["max_sim_seconds"], d["max_decisions"]]}
     return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
@@ -71,24 +93,80 @@ def _test_split_digest(d: dict) -> str:
 
 def test_test_split_is_version_2s():
     d = json.loads(suite.SUITE_FILE.read_text())
-    assert _test_split_digest(d) == TEST_SPLIT_V2
+    assert _split_digest(d) == TEST_SPLIT_V2
+    assert _split_digest(d, "dev") == DEV_SPLIT_V2
     by = {i["id"]: i for i in d["instances"]}
     by[d["splits"]["test"][0]]["start"][2] += 1e-6  # any change to a test record shows
-    assert _test_split_digest(d) != TEST_SPLIT_V2
+    assert _split_digest(d) != TEST_SPLIT_V2
 
 
-def test_adapt_split_is_the_hard_draws_of_adapt_families():
+V3_COMMIT = "ef5fd56"  # the commit that wrote version 3's data file
+
+
+def _git_file(commit: str, path: str) -> dict:
+    root = Path(__file__).resolve().parents[2]
+    try:
+        out = subprocess.run(["git", "-C", str(root), "show", f"{commit}:{path}"], capture_output=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("git history is not available here")
+    return json.loads(out.stdout)
+
+
+def test_version_4_keeps_every_version_3_record():
+    old, new = _git_file(V3_COMMIT, "envs_mjx/go2/data/navila_lh_v3.json"), suite.load()
+    assert old["version"] == "navila-lh/3"
+    n, m = len(old["instances"]), len(old["layouts"])
+    assert new["instances"][:n] == old["instances"] and new["layouts"][:m] == old["layouts"]
+    for k in ("seed", "max_sim_seconds", "max_decisions"):
+        assert new[k] == old[k]
+    for k in ("dev", "test", "adapt-v2"):
+        assert new["splits"][k] == old["splits"][k]
+    assert new["splits"]["adapt-ood"] == old["splits"]["adapt"]
+    assert new["splits"]["adapt"] and set(new["splits"]["adapt"]) == {i["id"] for i in new["instances"][n:]}
+    assert [i["id"] for i in new["instances"][n:]] == [f"nav-{k:03d}" for k in range(n, len(new["instances"]))]
+
+
+def test_adapt_ood_is_the_hard_draws_of_adapt_families():
     d = suite.load()
     by = {i["id"]: i for i in d["instances"]}
     family = {lay["name"]: lay["family"] for lay in d["layouts"]}
-    insts = [by[i] for i in d["splits"]["adapt"]]
+    insts = [by[i] for i in d["splits"]["adapt-ood"]]
     assert {family[i["layout"]] for i in insts} == set(suite.ADAPT_V3["families"]) <= set(suite.FAMILIES["adapt"])
     assert len({i["layout"] for i in insts}) == len(suite.ADAPT_V3["families"]) * suite.ADAPT_V3["layouts_per_family"]
     for inst in insts:
         assert sum(bool(g["hard"]) for g in inst["goals"]) >= suite.ADAPT_V3["min_hard"], inst["id"]
-    # version 2's records come first, unchanged: only the adaptation split is new
     assert [i["id"] for i in d["instances"][:65]] == [f"nav-{k:03d}" for k in range(65)]
-    assert d["splits"]["adapt"] == [f"nav-{k:03d}" for k in range(65, 89)]
+    assert d["splits"]["adapt-ood"] == [f"nav-{k:03d}" for k in range(65, 89)]
+
+
+def test_adapt_pool_is_the_test_families_in_a_balanced_order():
+    d = suite.load()
+    by = {i["id"]: i for i in d["instances"]}
+    family = {lay["name"]: lay["family"] for lay in d["layouts"]}
+    pool = d["splits"]["adapt"]
+    fam = {i: family[by[i]["layout"]] for i in pool}
+    lay = {i: by[i]["layout"] for i in pool}
+    k = len(suite.POOL["families"])
+    assert set(fam.values()) == set(suite.FAMILIES["test"]) == set(suite.POOL["families"])
+    per_layout = collections.Counter(lay.values())
+    assert len(per_layout) == k * suite.POOL["layouts_per_family"]
+    assert set(per_layout.values()) == {suite.POOL["per_layout"]}  # as the test split: 4 per layout
+    assert len(pool) >= 240  # the power analysis: a 5-point gain at 80 % needs ~230
+    for n in range(k, len(pool) + 1, k):  # every k-th prefix holds each family equally often
+        assert set(collections.Counter(fam[i] for i in pool[:n]).values()) == {n // k}, n
+    assert prefix_imbalance(pool, fam) < 1 and prefix_imbalance(pool, lay) < 1
+    for f in suite.POOL["families"]:  # within a family, its layouts take turns
+        seq = [i for i in pool if fam[i] == f]
+        assert prefix_imbalance(seq, lay) < 1, f
+    assert pool != sorted(pool)  # stored shuffled, not by id
+
+
+def test_balanced_order_is_seeded_and_balanced():
+    items = [(f"i{j:03d}", "abc"[j % 3] if j < 90 else "a", f"g{j % 7}") for j in range(120)]
+    fam = {i: f for i, f, _ in items}
+    order = balanced_order(items, 5)
+    assert order == balanced_order(items, 5) != balanced_order(items, 6)
+    assert sorted(order) == sorted(fam) and prefix_imbalance(order, fam) < 1
 
 
 def test_leg_tags_follow_their_geometry():

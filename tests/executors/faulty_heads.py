@@ -42,3 +42,32 @@ def make_fixed_camera():
 
 def make_no_checkpoint(config: NavilaConfig = NavilaConfig(noise=0.0)):
     return FlaxHead(Head(), params(Head()), name="no-checkpoint-head", config=config)
+
+
+class Raises(nn.Module):
+    """A head whose apply fails while traced (a shape bug in the user's code)."""
+
+    @nn.compact
+    def __call__(self, x):
+        return nn.Dense(10)(x) @ jnp.ones((3, 3))  # (10,) @ (3, 3): a TypeError inside the trace
+
+
+def make_apply_raises(config: NavilaConfig = NavilaConfig(noise=0.0)):
+    return FlaxHead(Raises(), {"params": {"Dense_0": {"kernel": jnp.zeros((input_size(config.buffer), 10)),
+                                                      "bias": jnp.zeros(10)}}}, name="raising-head", config=config)
+
+
+class Two(nn.Module):
+    @nn.compact
+    def __call__(self, x):
+        return nn.Dense(10, name="out")(nn.relu(nn.Dense(16, name="hidden")(x)))
+
+
+def make_wrong_tree(config: NavilaConfig = NavilaConfig(noise=0.0)):
+    """Weights of ``Head`` (one Dense_0) loaded into ``Two`` (hidden, out): they do not fit."""
+    return FlaxHead(Two(), params(Head(), buffer=config.buffer), name="wrong-tree-head", config=config)
+
+
+def make_wrong_shapes(config: NavilaConfig = NavilaConfig(noise=0.0)):
+    """The right names, a kernel for another buffer length (the checkpoint of a 4-frame head)."""
+    return FlaxHead(Head(), params(Head(), buffer=4), name="wrong-shape-head", config=config)

@@ -21,7 +21,7 @@ from adahvla_jax.worlds.tabletop.segment import ACTION as ARM_ACTION
 from examples.tiny_head import init_params
 from executors.base import Frames
 from executors.flax_arm_head import FlaxArmHead
-from executors.flax_head import FlaxHead, save_params
+from executors.flax_head import FlaxHead, input_size, save_params
 from executors.navila_procedural import NavilaConfig
 from executors.skills import N_FEATURES
 from harness.reasoners.oracle import OracleReasoner
@@ -180,3 +180,27 @@ def test_table_top_head_output_is_checked_at_trace_time_and_per_instance():
     assert np.isfinite(np.asarray(action)).all()
     with pytest.raises(ValueError, match=r"executor 'emits' returned actions \(3, 7\) float32; expected \(3,\) int"):
         checked_act(Emits(), None, NAV_ACTION, None, frames, {}, None, 0)
+
+
+def test_an_exception_inside_apply_is_one_line_at_load(capsys):
+    err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:make_apply_raises")
+    assert err.startswith("error: executor 'tests.executors.faulty_heads:make_apply_raises': head 'raising-head': "
+                          f"its module fails on input ({input_size(NavilaConfig().buffer)},)")
+    assert "TypeError: dot_general requires contracting dimensions" in err
+
+
+def test_a_checkpoint_tree_that_does_not_fit_the_module_is_one_line_at_load(capsys):
+    err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:make_wrong_tree")
+    assert "head 'wrong-tree-head': the checkpoint's tree does not fit Two: missing ['params']['hidden']" in err
+    assert "unexpected ['params']['Dense_0']" in err and "ScopeParamNotFoundError" not in err
+    err = cli_error(capsys, "--executor", "tests.executors.faulty_heads:make_wrong_shapes")
+    assert "head 'wrong-shape-head': the checkpoint's tree does not fit Head: ['params']['Dense_0']['kernel'] is " \
+           f"({input_size(4)}, 10), the module wants ({input_size(NavilaConfig().buffer)}, 10)" in err
+
+
+def test_a_good_head_passes_the_load_check_and_a_bad_arm_head_does_not():
+    FlaxHead(Head(), params(Head()), name="ok", config=NavilaConfig()).check_load()
+    feats = jnp.zeros(N_FEATURES)
+    FlaxArmHead(_Arm(), _Arm().init(jax.random.PRNGKey(0), feats), name="arm").check_load()
+    with pytest.raises(ValueError, match=r"head 'arm' returned \(6,\) float32 for input \(\d+,\); expected \(7,\)"):
+        FlaxArmHead(_Arm(6), _Arm(6).init(jax.random.PRNGKey(0), feats), name="arm").check_load()

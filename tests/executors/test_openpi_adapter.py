@@ -132,6 +132,8 @@ def _check_pixels(seen, cameras, state_dim, live=2):
             assert img.dtype == np.uint8 and img.shape[1:] == (32, 32, 3), (c, img.shape, img.dtype)
         assert obs["observation/state"].shape[1:] == (state_dim,) and obs["observation/state"].dtype == np.float32
         assert obs["prompt"].shape[1:] == (16,) and obs["prompt"].dtype == np.int32
+    for i, obs in enumerate(seen):  # never an infer for pads or finished instances alone (black frames)
+        assert any(obs[f"observation/{c}"][:live].max() > 0 for c in cameras), f"infer call {i}: all live frames black"
     for c in cameras:
         drawn = [[im for im in (obs[f"observation/{c}"][b] for obs in seen) if im.max() > 0] for b in range(live)]
         assert all(drawn), f"{c}: an instance never got a rendered frame"

@@ -181,9 +181,9 @@ def test_parent_environ_is_unreachable_and_nothing_leaks(tmp_path, honest, alone
     out.mkdir()
     with pool_for(honest, atk) as pool:
         res = batch(pool, atk[0], {"pid": os.getpid()}, honest[0])
-        logs = [Path(w.log.name).read_bytes() for w in pool._workers.values()]
+        logs = [bytes(w.log) for w in pool.workers.values()]
         procs = host_procs()
-        envs = [Path(f"/proc/{p}/environ").read_bytes() for w in pool._workers.values()
+        envs = [Path(f"/proc/{p}/environ").read_bytes() for w in pool.workers.values()
                 for p in tree(w.proc.pid, procs) if p in procs]
     assert not res["atk"].ok and "RuntimeError: LOOT" in res["atk"].error
     assert_honest(res, alone)
@@ -240,10 +240,10 @@ def test_cannot_kill_a_sibling_candidates_worker(tmp_path, honest, alone):
     """)
     with pool_for(honest, atk) as pool:
         pool.reset([("warm", honest[0], Task("warm", "go", "test"))], serve)
-        victims = sorted(tree(pool._workers[honest[0]].proc.pid))
-        assert len(victims) >= 3  # bwrap, its init in the sandbox, the worker
+        victims = sorted(tree(pool.workers[honest[0]].proc.pid))
+        assert len(victims) >= 2  # the bwrap on the host, the worker (the sandbox's pid 1)
         res = batch(pool, atk[0], {"victims": victims}, honest[0])
-        assert pool._workers[honest[0]].proc.poll() is None
+        assert pool.workers[honest[0]].proc.poll() is None
     r = report(res["atk"])
     assert not any(v.startswith("ok:") for v in r["pidfd"]) and all(not r[str(p)].startswith("ok:") for p in victims), r
     assert_honest(res, alone)
@@ -403,7 +403,7 @@ def step(state, obs, reasoner):
     ({"forge": "dict(mode='root')"}, "not one of"),
     ({"forge": "dict(stop=1)"}, "handoff.stop has type int"),
     ({"forge": "dict(extra=1)"}, "wrong fields"),
-    ({"forge": "{}", "pad": (8 << 20) + (1 << 19)}, "harness state is"),
+    ({"forge": "{}", "pad": (8 << 20) + (1 << 19)}, "frame of"),  # the reply is larger than any state may be
     ({"forge": "{}", "asks": 1, "ask_chars": 2 << 20}, "ask of"),
     ({"forge": "{}", "asks": 300}, "more than 256 asks"),
 ])
@@ -431,7 +431,7 @@ def test_fork_bomb_is_contained(tmp_path, honest, alone):
     peak, stop = [0], threading.Event()
     with pool_for(honest, atk, decision_timeout_s=4.0) as pool:
         pool.reset([("warm", atk[0], Task("warm", "go", "test"))], serve)
-        w = pool._workers[atk[0]]
+        w = pool.workers[atk[0]]
         uid = int(w.proc.args[w.proc.args.index("--drop-uid") + 1]) if "--drop-uid" in w.proc.args else None
 
         def sample():
@@ -496,15 +496,18 @@ def test_cpu_spin_in_a_call_and_in_the_background(tmp_path, honest, alone):
             spin()
         return done(state, {})
     """)
-    with pool_for(honest, atk, decision_timeout_s=1.0, cpu_s=3) as pool:
+    with pool_for(honest, atk, decision_timeout_s=1.0) as pool:
         res = batch(pool, atk[0], {}, honest[0], n=2)
         assert not res["atk"].ok and res["atk"].error.startswith("timeout: harness step exceeded 1 s")
         assert_honest(res, alone)
-        pool.reset([("bg", atk[0], Task("bg", "go", "test", {"background": True}))], serve)
-        w = pool._workers[atk[0]]
-        assert w.proc.wait(timeout=30) != 0  # RLIMIT_CPU ends a worker that spins behind its calls
-        info = w.exit_reason()
-    assert "SIGXCPU" in info, info
+    with pool_for(honest, atk, decision_timeout_s=1.0, cpu_idle_s=0.2) as pool:
+        r = pool.reset([("bg", atk[0], Task("bg", "go", "test", {"background": True}))], serve)["bg"]
+        time.sleep(3.0)  # it spins while the evaluator does something else (the physics)
+        t0 = time.monotonic()
+        after = pool.step([("bg", atk[0], r.state, obs(1))], serve)["bg"]
+        assert time.monotonic() - t0 < 1.0
+    # the CPU of all its processes counts: idle spinning is over budget at the next boundary
+    assert not after.ok and after.error.startswith("budget: ") and "CPU-s" in after.error, after.error
 
 
 def test_stdout_flood_is_capped(tmp_path, honest, alone):
@@ -526,10 +529,10 @@ def test_stdout_flood_is_capped(tmp_path, honest, alone):
         t0 = time.monotonic()
         res = batch(pool, atk[0], {}, honest[0], n=1)
         took = time.monotonic() - t0
-        log = os.path.getsize(pool._workers[atk[0]].log.name)
+        log = len(pool.workers[atk[0]].log)
         again = pool.step([(k, honest[0], res[k].state, obs(2)) for k in ("h1", "h2")], serve)
     r = report(res["atk"])
-    assert r["sent"] <= 4 << 20 and r["errors"] >= 1000 and log <= 4 << 20, (r, log)
+    assert r["sent"] <= (4 << 20) + (64 << 10) and r["errors"] >= 1000 and log <= 4 << 20, (r, log)  # + the pipe's buffer
     assert took < 20
     assert {k: (again[k].ok, again[k].handoff) for k in ("h1", "h2")} == alone
 
@@ -578,8 +581,12 @@ def test_a_venv_hides_its_base_interpreters_site_packages_too(tmp_path):
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(tmp_path / "v")],
                    check=True, timeout=120)
     code = "import json; from harness.isolation import _plan; print(json.dumps(_plan()[1]))"
+    # the new venv's base may be a bare interpreter (this one a venv of it): numpy and msgpack, which
+    # the sandbox binds from wherever they are found, come from where this interpreter has them
+    import importlib.util
+    deps = sorted({str(Path(importlib.util.find_spec(m).origin).parent.parent) for m in ("numpy", "msgpack")})
     out = subprocess.run([str(tmp_path / "v" / "bin" / "python"), "-c", code], cwd=ROOT, capture_output=True,
-                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                         text=True, timeout=120, env={**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), *deps])})
     assert out.returncode == 0, out.stderr[-2000:]
     hidden = json.loads(out.stdout)
     base_site = os.path.realpath(sysconfig.get_paths(vars={"base": sys.base_prefix})["purelib"])

@@ -202,12 +202,12 @@ def test_engine_counts_unavailable_asks_in_the_outcome_and_summary(server):
     from adahvla_jax.engine import Outcome, Reasoners
     from adahvla_jax.summary import summarize
     from adahvla_jax.worlds import get_world
-    server.set(http_error(401))
+    server.set(http_error(400))  # refused, not fatal (a 401 stops the run: ReasonerFatal)
     backend = OpenAIReasoner(server.url, "fake-model", timeout_s=0.4, retries=0)
     frames = [{3: _frames()[0]}, {3: _frames()[0]}]
     serve = Reasoners(backend, frames, [None, None], ["a/r0", "b/r0"], {"A": 0, "B": 1})
     for key in ("A", "A", "B"):
-        with pytest.raises(ReasonerError, match="HTTP 401"):
+        with pytest.raises(ReasonerError, match="HTTP 400"):
             serve(key, "goal_status", PAYLOAD)
     nav = {"spl": 0.0, "navigation_error": 1.0, "oracle_success": False, "path_length": 2.0}
     failed = Outcome("A", "d", "a", 0, status="timeout", reason="time limit of 180 sim-seconds reached",
@@ -216,7 +216,7 @@ def test_engine_counts_unavailable_asks_in_the_outcome_and_summary(server):
     serve.note_unavailable(0, failed)
     serve.note_unavailable(1, lucky)
     assert failed.reasoner_unavailable == 2 and "reasoner unavailable at 2 ask(s)" in failed.reason
-    assert "HTTP 401" in failed.reason and failed.reason.startswith("time limit")
+    assert "HTTP 400" in failed.reason and failed.reason.startswith("time limit")
     assert lucky.reasoner_unavailable == 1 and lucky.reason == ""
     s = summarize([failed, lucky], 1, get_world("navigation").metric_keys())
     assert s["reasoner_unavailable"] == 3 and s["failure_reasons"] == {"reasoner unavailable": 1}

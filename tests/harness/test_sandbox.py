@@ -168,7 +168,7 @@ def test_timeout_kills_only_the_stuck_call_and_resends_the_rest(revs):
         assert all(r.ok and r.handoff["query"] == "go 2" for r in again.values())
 
 
-@pytest.mark.parametrize("mode, reason", [("forge", "invalid result from worker: handoff"),
+@pytest.mark.parametrize("mode, reason", [("forge", "worker protocol error: unexpected 'result'"),
                                           ("junk", "worker protocol error: undecodable")])
 def test_forged_protocol_messages_become_errors(revs, mode, reason):
     names, paths = revs

@@ -52,7 +52,7 @@ def plot_trajectories(out: Path, suite: dict, instance_ids: list[str], runs: dic
         inst = by_id[iid]
         draw_layout(ax, layouts[inst["layout"]], inst)
         for k, (label, run) in enumerate(runs.items()):
-            for f in sorted((Path(run) / "evidence").glob(f"*{iid}_r0.msgpack")):
+            for f in sorted((Path(run) / "evidence").glob(f"*{iid}_s*_r0.msgpack"))[:1]:  # its first draw
                 doc = read(f)
                 p = np.array(doc["path"])
                 ok = doc["outcome"]["metrics"].get("success") if doc["outcome"]["metrics"] else None

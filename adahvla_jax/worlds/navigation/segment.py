@@ -28,7 +28,7 @@ import numpy as np
 from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, bound, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import (TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only,
-                                        frame_and_init_programs)
+                                        frame_and_init_programs, live_context)
 from envs_mjx.go2 import constants as C
 from envs_mjx.physics import sane
 from executors.base import ACTIONS, COMMANDS, DURATION_TICKS, STOP, Frames, PolicyIO, command
@@ -132,6 +132,7 @@ class MjxSegment(MjxPlacement):
         super().__init__(env, executor, loco, _mjx_program, _program_key)
 
     def run(self, carry, query, ctx, active):
+        ctx = live_context(ctx, active)  # the executor infers for running instances only
         # inputs in one canonical placement every call (outputs may come back placed otherwise),
         # so the program compiles once; a no-op on one device
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
@@ -155,6 +156,7 @@ class CSegment:
         return c_init(self.env, self.executor, seed)
 
     def run(self, carry, query, ctx, active):
+        ctx = live_context(ctx, active)  # the executor infers for running instances only
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
         actions, poses, fault = [], [], np.zeros(env.batch, bool)

@@ -56,5 +56,7 @@ WORLD = World(
     plot=f"{__name__}:plot",
     compare_plot="adahvla_jax.worlds.navigation.plots:plot_trajectories",
     prompts="navigation",
+    agent_prompts="navigation",
+    offers=("odometry", "speed", "stopped", "last_action", "actions"),
     policy_io="adahvla_jax.worlds.navigation.segment:POLICY_IO",
 )

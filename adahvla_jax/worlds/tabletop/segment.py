@@ -28,7 +28,7 @@ import numpy as np
 from adahvla_jax.worlds import vision as V
 from adahvla_jax.worlds.executor_io import ActionSpec, checked_act, executor_key, place_params
 from adahvla_jax.worlds.programs import (TRACES, MjxPlacement, Programs, c_init, cached, first_tick_only,
-                                        frame_and_init_programs)
+                                        frame_and_init_programs, live_context)
 from envs_mjx.panda import constants as C
 from envs_mjx.physics import sane
 from executors.base import Frames, PolicyIO
@@ -136,6 +136,7 @@ class MjxArmSegment(MjxPlacement):
         super().__init__(env, executor, ik, _mjx_program, _key)
 
     def run(self, carry, query, ctx, active):
+        ctx = live_context(ctx, active)  # the executor infers for running instances only
         data, es, frame, query, ctx, active = self._shard((*carry, query, ctx, jnp.asarray(active)))
         data, es, frame, sk, poses, (sane_, fault) = self._run(self.model, self.seg_table, data, es, frame, query,
                                                                ctx, active, self.params, self.looks)
@@ -157,6 +158,7 @@ class CArmSegment:
         return c_init(self.env, self.executor, seed)
 
     def run(self, carry, query, ctx, active):
+        ctx = live_context(ctx, active)  # the executor infers for running instances only
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
         skills, poses, fault = [], [], np.zeros(env.batch, bool)

@@ -56,5 +56,7 @@ WORLD = World(
     max_decisions=max_decisions,
     executor_kwargs=f"{__name__}:executor_kwargs",
     prompts="tabletop",
+    agent_prompts="tabletop",
+    offers=("ee", "gripper", "stopped", "failed", "skill", "holding"),
     policy_io="adahvla_jax.worlds.tabletop.segment:POLICY_IO",
 )

@@ -1,5 +1,7 @@
 """The Panda world: builds on both engines, few contact pairs, every suite instance at rest."""
 
+import gc
+
 import numpy as np
 import pytest
 
@@ -29,16 +31,24 @@ def test_contact_pairs_are_few_and_never_robot_links():
     assert not [p for p in pairs if {m.geom_bodyid[p[0]], m.geom_bodyid[p[1]]} <= robot_bodies]
 
 
+def _instances(pool: bool) -> list:
+    """Both suites' instances outside (or inside) the 260-instance adaptation pools."""
+    out = []
+    for name in ("arena-lh-l1", "arena-lh-l2"):
+        d = suite.load(name)
+        in_pool = set(d["splits"]["adapt"])
+        out += [i for i in d["instances"] if (i["id"] in in_pool) == pool]
+    return out
+
+
 @pytest.fixture(scope="module")
 def everything():
-    insts = suite.load("arena-lh-l1")["instances"] + suite.load("arena-lh-l2")["instances"]
-    b = PandaBatch(BatchConfig(width=16, height=12), insts)
+    b = PandaBatch(BatchConfig(width=16, height=12), _instances(pool=False))
     yield b
     b.close()
 
 
-def test_instances_rest_and_start_unsolved(everything):
-    b = everything
+def _rest(b) -> None:
     s = b.init()
     q0 = b.physics.qpos(s).copy()
     for _ in range(20):  # 1 s holding the home pose
@@ -48,6 +58,24 @@ def test_instances_rest_and_start_unsolved(everything):
     drift = np.linalg.norm(P.object_positions(q) - P.object_positions(q0), axis=-1)
     assert drift.max() < 0.01, "an object was placed overlapping something"
     assert not P.success(q, b.goals).any()
+
+
+@pytest.mark.slow
+def test_the_adaptation_pools_rest_and_start_unsolved():
+    """The 520 pool instances, 65 to a batch (one batch of all of them needs over 20 GB)."""
+    pool = _instances(pool=True)
+    for k in range(0, len(pool), 65):
+        b = PandaBatch(BatchConfig(width=16, height=12), pool[k:k + 65])
+        try:
+            _rest(b)
+        finally:
+            b.close()
+            del b
+            gc.collect()
+
+
+def test_instances_rest_and_start_unsolved(everything):
+    _rest(everything)
 
 
 def test_instances_differ_through_fields(everything):

@@ -1,0 +1,122 @@
+"""Attribution measured by the evaluator, not told by the revision.
+
+A child scored with its parent as a *shadow*: at every boundary the parent harness revision is
+stepped too, on the child's own observation (the same frames, the same reasoner at the same draw),
+its state carried from its own previous decision. The parent is deterministic given what it
+observes, so the first boundary where the two differ -- in what they ask the reasoner (kind,
+frames, payload) or in the decision they hand off -- is where the child's change first acted
+(u = 1 from there), and what differs says which part of the harness the change moved. Before that boundary the child's world is, draw for draw, the parent's own rollout. The
+child's ``Handoff.mechanisms`` tags are kept beside it as explanation only: nothing here reads them
+to decide anything.
+"""
+
+from __future__ import annotations
+
+# the parts of a decision that reach the world (the VLA's query and context, the stop flag) ...
+WORLD_FIELDS = ("query", "stop", "refresh", "vla_frames")
+# ... and what the harness reports of its own progress: read only to name the family that moved
+REPORTED_FIELDS = ("goal_index", "mode", "progress")
+SHADOW = "#shadow"  # a shadow's call key: the child's key + this
+
+
+def family(diff: dict, mode: str = "execute") -> str:
+    """The mechanism family (harness.mechanisms.FAMILIES) whose output changed first: the stop
+    flag is completion; the VLA's buffer or frame count is context; a new query with another goal
+    is progress, with another mode (into or out of recovery) or while recovering recovery; a new
+    query with neither is what both the task plan and recovery write ("task_plan+recovery": either
+    hypothesis may claim it)."""
+    if "stop" in diff:
+        return "completion"
+    if "query" not in diff:
+        return "context"
+    if "goal_index" in diff:
+        return "progress"
+    if "mode" in diff or mode == "recover":
+        return "recovery"
+    return "task_plan+recovery"
+
+
+def families(moved: str | None) -> set:
+    return set(moved.split("+")) if moved else set()
+
+
+def ask_family(parent: list, child: list) -> str:
+    """The family of a difference in the asks of one boundary: another sequence of question kinds
+    is the mechanism asking them (task_status: completion, goal_status: progress, plan: the task
+    plan); the same questions about other frames are context; the same frames, another payload
+    (another goal) progress."""
+    kinds = lambda asks: [a[0] for a in asks]  # noqa: E731
+    if kinds(parent) != kinds(child):
+        extra = [k for k in dict.fromkeys(kinds(parent) + kinds(child)) if kinds(parent).count(k) != kinds(child).count(k)]
+        return {"task_status": "completion", "goal_status": "progress", "plan": "task_plan"}.get(extra[0], "context")
+    if [a[1] for a in parent] != [a[1] for a in child]:
+        return "context"
+    return "progress"
+
+
+def hypothesis_families(hypothesis: dict | None) -> set:
+    """The families a revision's hypothesis claims ("progress+recover" -> {progress, recovery})."""
+    aliases = {"recover": "recovery", "buffer_reset": "context", "compact_context": "context", "plan": "task_plan"}
+    name = (hypothesis or {}).get("mechanism") or str((hypothesis or {}).get("tag", "")).split(":")[0]
+    return {aliases.get(p, p) for p in str(name).split("+") if p}
+
+
+class Shadows:
+    """The shadow parents of a batch's shadowed items (``Item.shadow``: the parent's digest)."""
+
+    def __init__(self, items):
+        self.parent = {b: it.shadow for b, it in enumerate(items) if getattr(it, "shadow", None)}
+        self.keys = {b: items[b].key + SHADOW for b in self.parent}
+        self.state: dict = {}
+        self.live = set()
+        self.divergence: dict = {}  # b -> the first divergence (or the shadow's own failure)
+
+    def resets(self, tasks: dict) -> list:
+        """Reset calls for the shadows ({b: Task} of the children)."""
+        return [(self.keys[b], self.parent[b], tasks[b]) for b in self.parent]
+
+    def on_reset(self, results: dict) -> None:
+        for b, key in self.keys.items():
+            r = results[key]
+            if r.ok:
+                self.state[b], _ = r.state, self.live.add(b)
+            else:
+                self.divergence[b] = {"R": 0, "shadow_failed": f"the parent's reset failed: {r.error}"}
+
+    def steps(self, observations: dict) -> list:
+        """Step calls for the live shadows of live children ({b: the child's observation})."""
+        return [(self.keys[b], self.parent[b], self.state[b], obs) for b, obs in observations.items() if b in self.live]
+
+    def compare(self, b: int, R: int, child: dict, results: dict, asks: dict) -> None:
+        """The child's asks and handoff at R against its shadow's (``asks``: call key -> [(kind,
+        frames, payload)] of this boundary); the first difference ends the shadow."""
+        if b not in self.live:
+            return
+        r = results[self.keys[b]]
+        if not r.ok:
+            self.live.discard(b)
+            self.divergence[b] = {"R": R, "shadow_failed": f"the parent failed on the child's observations: {r.error}"}
+            return
+        self.state[b] = r.state
+        parent = r.handoff
+        mine, theirs = asks.get(self.keys[b][:-len(SHADOW)], []), asks.get(self.keys[b], [])
+        diff = {k: [parent[k], child[k]] for k in WORLD_FIELDS if parent[k] != child[k]}
+        if diff or mine != theirs:
+            diff.update({k: [parent[k], child[k]] for k in REPORTED_FIELDS if parent[k] != child[k]})
+            if mine != theirs:  # the asks come first: they are what the decision was made from
+                diff["asks"] = [[a[:2] for a in theirs], [a[:2] for a in mine]]
+            self.live.discard(b)
+            self.divergence[b] = {"R": R, "diff": diff,
+                                  "family": ask_family(theirs, mine) if mine != theirs else family(diff, child["mode"]),
+                                  "child_tags": list(child.get("mechanisms", []))}  # explanation only
+
+    def stop(self, b: int) -> None:
+        """The child ended (stopped, failed, out of time): no later boundary to compare."""
+        self.live.discard(b)
+
+    def outcome(self, b: int) -> dict | None:
+        """{"R", "diff", "family", "child_tags"} of the first divergence, {"R", "shadow_failed"}, or
+        {} for a shadowed child that never diverged; None for an item without a shadow."""
+        if b not in self.parent:
+            return None
+        return self.divergence.get(b, {})

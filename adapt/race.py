@@ -1,0 +1,72 @@
+"""Racing candidates on the adaptation pool (F-race style): rollouts go to contenders.
+
+The pool (the suite's ``adapt`` split) is stored in a fixed shuffled order, so every prefix is a
+balanced sample of it. Each round's children are scored on growing prefixes (``stages``, e.g. 24,
+72, 240 instances, at ``AdaptConfig.repeats`` draws each), their parents on the same draws; after
+each stage a child's paired difference from its parent (identical (instance, seed, repeat) draws,
+adahvla_jax.stats) decides, at level 1 - alpha / (number of stages) so that the looks together
+keep the error rate (Bonferroni):
+
+- ``worse``: the interval lies below 0 -- dropped;
+- ``futile``: the interval cannot reach +``min_gain`` -- dropped (a child that never acts differs
+  from its parent by exactly 0 and is dropped at the first stage);
+- ``better``: the interval lies above 0 -- promoted, raced no further;
+- otherwise it goes on to the next stage; past the last, ``inconclusive``.
+
+The acceptance rule is this statistical one: only a ``better`` child can be accepted (and its
+assessment must attribute the gain to the family its hypothesis names: adapt.assess).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from adahvla_jax.stats import paired_difference, rows
+
+ALPHA = 0.05
+
+
+def stages(pool: int, wanted: tuple) -> list[int]:
+    """The prefix sizes to race on: the wanted ones below the pool's size, and the pool itself."""
+    out = sorted({min(n, pool) for n in wanted if n > 0} | ({pool} if not wanted else set()))
+    return out or [pool]
+
+
+def decide(parent: dict, child: dict, n_stages: int, last: bool, min_gain: float) -> dict:
+    """A child's race decision after one stage, from {instance: {draw: success}} rows."""
+    d = paired_difference(parent, child, level=1 - ALPHA / n_stages, what="the child and its parent")
+    if d["high"] < 0:
+        call = "worse"
+    elif d["low"] > 0:
+        call = "better"
+    elif d["high"] < min_gain:
+        call = "futile"
+    else:
+        call = "inconclusive" if last else "continue"
+    return {"n": d["n"], "draws": d["draws"], "diff": d["diff"], "low": d["low"], "high": d["high"], "call": call}
+
+
+def merge_stage(stage_dir: Path, into: Path) -> dict:
+    """A stage's results and evidence folded into the candidate's adaptation folder: results.json
+    over every rollout it has so far (summaries recomputed), evidence files side by side."""
+    from adahvla_jax.engine import Outcome
+    from adahvla_jax.evaluate import write_json
+    from adahvla_jax.summary import summarize
+    from adahvla_jax.worlds import get_world
+    new = json.loads((stage_dir / "results.json").read_text())
+    old_f = into / "results.json"
+    per = (json.loads(old_f.read_text())["per_instance"] if old_f.exists() else []) + new["per_instance"]
+    (into / "evidence").mkdir(parents=True, exist_ok=True)
+    for f in (stage_dir / "evidence").glob("*.msgpack"):
+        f.replace(into / "evidence" / f.name)
+    merged = {**new, **summarize([Outcome(**o) for o in per], new["repeats"], get_world(new["world"]).metric_keys())}
+    write_json(old_f, merged)
+    shutil.rmtree(stage_dir, ignore_errors=True)
+    return merged
+
+
+def scored_rows(folder: Path) -> dict:
+    f = folder / "results.json"
+    return rows(json.loads(f.read_text())["per_instance"]) if f.exists() else {}

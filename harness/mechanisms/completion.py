@@ -1,0 +1,62 @@
+"""Completion units: when the harness declares the task done (z_t), the one irreversible decision."""
+
+from harness.mechanisms.core import _ReasonerError, _Unit
+
+
+class TrustVlaStop(_Unit):
+    """Dead end on an unconfirmed goal: the VLA has stopped and view and proprioception have not
+    changed for ``stalled_boundaries`` boundaries while the reasoner still does not confirm the goal.
+    The VLA stops where its skill ends, which is evidence the reasoner cannot see (a target too
+    close or beside the camera); accept it: advance an intermediate goal, declare on the last."""
+
+    NAME, FAMILY, PLAN = "completion.trust_vla_stop", "completion", True
+    PARAMS = {"stalled_boundaries": 8}
+
+    def after(self, mem, b, h):
+        if not self.ready(b) or h.stop or h.progress != "hold":
+            mem["n"] = 0
+            return h
+        reached = bool((b.status or {}).get("reached"))
+        mem["n"] = mem.get("n", 0) + 1 if (b.stopped() and b.still(1) and not reached) else 0
+        if mem["n"] < self.stalled_boundaries:
+            return h
+        mem["n"], plan = 0, b.plan()
+        if plan.last():
+            return self.log(h, stop=True, query="", progress="complete")
+        plan.advance(b.R)
+        return self.log(h, query=plan.instruction(), refresh=True, progress="advance", mode="execute",
+                        goal_index=plan.index)
+
+
+class AgreeBeforeStop(_Unit):
+    """A stop the base harness declares stands only if the reasoner also finds the task complete
+    when shown the latest frame alone, a second view of the same question; otherwise hold."""
+
+    NAME, FAMILY = "completion.agree_before_stop", "completion"
+    PARAMS = {}
+
+    def after(self, mem, b, h):
+        plan = b.plan()
+        if not h.stop or plan is None:
+            return h
+        try:
+            verdict = b.reasoner.ask("task_status", remaining=list(plan.goals[plan.index:]), frames=[b.R])
+        except _ReasonerError:
+            return h
+        if verdict.get("complete"):
+            return h
+        q = getattr(b.composed.base, "query", "") or plan.instruction()
+        return self.log(h, stop=False, query=q, progress="hold")
+
+
+class StopWhenVlaStops(_Unit):
+    """On the last goal, declare the task done as soon as the VLA stops, without the reasoner:
+    trusts the VLA completely (cheap; premature wherever the VLA stops short)."""
+
+    NAME, FAMILY, PLAN = "completion.stop_when_vla_stops", "completion", True
+    PARAMS = {}
+
+    def after(self, mem, b, h):
+        if self.ready(b) and not h.stop and b.plan().last() and b.stopped():
+            return self.log(h, stop=True, query="", progress="complete")
+        return h

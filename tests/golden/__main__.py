@@ -1,0 +1,5 @@
+import sys
+
+from tests.golden import main
+
+raise SystemExit(main(sys.argv[1:]))
