@@ -12,6 +12,10 @@ docs/statistics.md, "What a draw is"). A row is {instance: {draw: success}}.
 - ``paired_difference``: SR(b) - SR(a) on identical (instance, draw) pairs, by the same bootstrap
   applied to the per-draw differences (common random numbers: both harnesses met the same draws).
   Rows scored at other draws are refused with :class:`DrawMismatch`, never silently truncated.
+- ``sign_test``: the exact two-sided sign test over the instances whose mean outcome differs
+  between two rows (McNemar's exact test at one draw per instance); the race's calls use it, since
+  a percentile bootstrap over a handful of discordant instances excludes 0 too readily (5 wins and
+  no loss in 72 instances: bootstrap lower bound +1.4 points, exact p = 0.0625).
 - ``independent_difference``: the same instances met at *other* draws (two seed sets): instances
   resampled together, each row's draws resampled on their own.
 - ``power``: instances x draws needed to detect a difference of D points at 80 % power (and to
@@ -131,6 +135,17 @@ def paired_difference(a: dict, b: dict, resamples: int = RESAMPLES, seed: int = 
     common = check_same_draws(a, b, what)
     d = _matrix(b, common) - _matrix(a, common)
     return _interval(d.mean(), _two_stage([d], [1.0], resamples, seed), len(common), d.shape[1], level)
+
+
+def sign_test(a: dict, b: dict, what: str = "the two rows") -> dict:
+    """Instances where b's mean outcome beats a's ("wins"), falls below it ("losses"), and the exact
+    two-sided binomial p-value of that split under no difference (1.0 when none differs)."""
+    common = check_same_draws(a, b, what)
+    d = (_matrix(b, common) - _matrix(a, common)).mean(axis=1)
+    wins, losses = int((d > 0).sum()), int((d < 0).sum())
+    n, k = wins + losses, min(wins, losses)
+    tail = sum(math.comb(n, j) for j in range(k + 1)) / 2 ** n if n else 1.0
+    return {"wins": wins, "losses": losses, "p": min(1.0, 2 * tail)}
 
 
 def independent_difference(a: dict, b: dict, resamples: int = RESAMPLES, seed: int = SEED,

@@ -68,10 +68,11 @@ class RevisionGraph:
         return out
 
     def tried(self, node: dict) -> set[str]:
-        """Revisions already in this node's lineage or already attempted as its children."""
+        """Revisions already in this node's lineage, attempted as its children, or found to give an
+        existing candidate's harness again (adapt.loop)."""
         names = {n["revision"] for n in self.lineage(node) if n.get("revision")}
         names |= {n["revision"] for n in self.nodes if n.get("parent") == node["index"] and n.get("revision")}
-        return names
+        return names | set(node.get("duplicates", ()))
 
     def evaluated(self) -> list[dict]:
         return [n for n in self.nodes if n["status"] == "evaluated"]

@@ -17,6 +17,7 @@ after selection, under ``test/``, and never enter the graph or the agents' input
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import shutil
@@ -45,6 +46,9 @@ class AdaptConfig:
     shared_context: bool = False
     single_agent: bool = False
     merge_evidence_hypotheses: bool = False
+
+
+MAX_DUPLICATES = 8  # proposals in a row that repeat an existing candidate before a slot is given up
 
 
 def _digest(text: str) -> str:
@@ -190,33 +194,59 @@ class Restart:
         g = self.graph
         g.data["round"] += 1
         proposed = False
-        parents = self._parents()
-        for parent in [p for p in parents for _ in range(self.acfg.children_per_leaf)]:
+        known = {_shape(self.source_path(n).read_text()): n["index"] for n in g.nodes}
+        for parent in [p for p in self._parents() for _ in range(self.acfg.children_per_leaf)]:
             if len(g.nodes) >= self.acfg.budget or parent.get("exhausted"):
                 continue
             analysis = self.agents.analyse(self.adapt_dir(parent) / "evidence", g.tried(parent), self.memory)
-            proposal = self.agents.revise(self.source_path(parent).read_text(), analysis, parent)
+            got = self._revise(parent, analysis, known)
+            if got is None:
+                continue
+            proposal, child_src, error = got
+            node = self._add_candidate(child_src, parent["index"], proposal["revision"], proposal["hypothesis"],
+                                       proposal["edits"], proposal.get("predicted_effect", ""))
+            if error:
+                node["status"], node["review"] = "ineligible", {"eligible": False, "reason": error}
+            else:
+                known[_shape(child_src)] = node["index"]
+            proposed = True
+        g.save()
+        return proposed
+
+    def _revise(self, parent: dict, analysis: dict, known: dict):
+        """The revision agent's next proposal for ``parent`` whose harness is not already a candidate
+        of this restart (an edit that gives an existing candidate's program again, e.g. a swap back
+        to an earlier sibling, is recorded on the parent as tried and costs no rollout), as
+        (proposal, child source, apply error or ""); None when the agent abstains."""
+        from adapt.edit_space import apply_edits
+        src = self.source_path(parent).read_text()
+        for _ in range(MAX_DUPLICATES + 1):
+            proposal = self.agents.revise(src, analysis, parent)
             if proposal is None:
                 parent["exhausted"], parent["active"] = True, False
                 why = getattr(self.agents, "last_abstain", "") or "nothing untested"
                 self.log(f"  c{parent['index']:02d}: the revision agent abstains ({why})")
-                continue
+                return None
             try:
-                from adapt.edit_space import apply_edits
-                child_src = apply_edits(self.source_path(parent).read_text(), proposal["edits"])
+                child_src = apply_edits(src, proposal["edits"])
             except ValueError as e:
-                node = self._add_candidate(self.source_path(parent).read_text(), parent["index"],
-                                           proposal["revision"], proposal["hypothesis"], proposal["edits"],
-                                           proposal.get("predicted_effect", ""))
-                node["status"], node["review"] = "ineligible", {"eligible": False, "reason": str(e)}
-                g.save()
-                proposed = True
-                continue
-            self._add_candidate(child_src, parent["index"], proposal["revision"], proposal["hypothesis"],
-                                proposal["edits"], proposal.get("predicted_effect", ""))
-            proposed = True
-        g.save()
-        return proposed
+                return proposal, src, str(e)
+            twin = known.get(_shape(child_src))
+            if twin is None:
+                return proposal, child_src, ""
+            self.log(f"  c{parent['index']:02d} + {proposal['revision']}: the harness of c{twin:02d} again; not scored")
+            parent.setdefault("duplicates", []).append(proposal["revision"])
+            analysis["tried"] = sorted(set(analysis["tried"]) | {proposal["revision"]})
+        return None
+
+
+def _shape(source: str) -> str:
+    """A harness's program without its comments and layout (its AST), to recognise a candidate
+    that an edit gives again."""
+    try:
+        return ast.dump(ast.parse(source))
+    except SyntaxError:
+        return source
 
 
 def _name(r: int, node: dict) -> str:

@@ -3,14 +3,15 @@
 The pool (the suite's ``adapt`` split) is stored in a fixed shuffled order, so every prefix is a
 balanced sample of it. Each round's children are scored on growing prefixes (``stages``, e.g. 24,
 72, 240 instances, at ``AdaptConfig.repeats`` draws each), their parents on the same draws; after
-each stage a child's paired difference from its parent (identical (instance, seed, repeat) draws,
-adahvla_jax.stats) decides, at level 1 - alpha / (number of stages) so that the looks together
-keep the error rate (Bonferroni):
+each stage a child is compared with its parent on identical (instance, seed, repeat) draws
+(adahvla_jax.stats), at level 1 - alpha / (number of stages) so that the looks together keep the
+error rate (Bonferroni):
 
-- ``worse``: the interval lies below 0 -- dropped;
+- ``worse``: the interval lies below 0 and the exact sign test over the instances where the two
+  differ rejects "no difference" -- dropped;
 - ``futile``: the interval cannot reach +``min_gain`` -- dropped (a child that never acts differs
   from its parent by exactly 0 and is dropped at the first stage);
-- ``better``: the interval lies above 0 -- promoted, raced no further;
+- ``better``: the interval lies above 0 and the sign test rejects -- promoted, raced no further;
 - otherwise it goes on to the next stage; past the last, ``inconclusive``.
 
 The acceptance rule is this statistical one: only a ``better`` child can be accepted (and its
@@ -23,7 +24,7 @@ import json
 import shutil
 from pathlib import Path
 
-from adahvla_jax.stats import paired_difference, rows
+from adahvla_jax.stats import paired_difference, rows, sign_test
 
 ALPHA = 0.05
 
@@ -36,16 +37,20 @@ def stages(pool: int, wanted: tuple) -> list[int]:
 
 def decide(parent: dict, child: dict, n_stages: int, last: bool, min_gain: float) -> dict:
     """A child's race decision after one stage, from {instance: {draw: success}} rows."""
-    d = paired_difference(parent, child, level=1 - ALPHA / n_stages, what="the child and its parent")
-    if d["high"] < 0:
+    level = 1 - ALPHA / n_stages
+    d = paired_difference(parent, child, level=level, what="the child and its parent")
+    s = sign_test(parent, child, what="the child and its parent")
+    significant = s["p"] < 1 - level
+    if d["high"] < 0 and significant:
         call = "worse"
-    elif d["low"] > 0:
+    elif d["low"] > 0 and significant:
         call = "better"
     elif d["high"] < min_gain:
         call = "futile"
     else:
         call = "inconclusive" if last else "continue"
-    return {"n": d["n"], "draws": d["draws"], "diff": d["diff"], "low": d["low"], "high": d["high"], "call": call}
+    return {"n": d["n"], "draws": d["draws"], "diff": d["diff"], "low": d["low"], "high": d["high"],
+            "wins": s["wins"], "losses": s["losses"], "p": s["p"], "call": call}
 
 
 def merge_stage(stage_dir: Path, into: Path) -> dict:

@@ -38,40 +38,44 @@ def obstacles(layout: dict) -> list[np.ndarray]:
 
 
 def _seg_point_dist(a, b, p):
+    """Distances from points p to segments a-b, broadcast over leading axes ([..., 2] each)."""
     ab = b - a
-    t = np.clip(np.dot(p - a, ab) / max(np.dot(ab, ab), 1e-12), 0.0, 1.0)
-    return float(np.linalg.norm(a + t * ab - p))
+    t = np.clip(((p - a) * ab).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12), 0.0, 1.0)
+    return np.linalg.norm(a + t[..., None] * ab - p, axis=-1)
 
 
-def _segments_cross(p, q, r, s):
-    def orient(a, b, c):
-        return np.sign((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
-    return orient(p, q, r) != orient(p, q, s) and orient(r, s, p) != orient(r, s, q)
+def _orient(a, b, c):
+    return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+
+
+def _edges(layout: dict):
+    """Every obstacle's four edges as start and end corners, [K, 4, 2] each."""
+    boxes = np.stack(obstacles(layout))
+    return boxes, np.roll(boxes, -1, axis=1)
+
+
+def _crosses(a, b, e0, e1):
+    """Which edges e0-e1 the segment a-b properly crosses, [K, 4]."""
+    return (_orient(a, b, e0) != _orient(a, b, e1)) & (_orient(e0, e1, a) != _orient(e0, e1, b))
 
 
 def segment_clearance(layout: dict, a, b) -> float:
     """Smallest distance between segment a-b and any obstacle (0 when it crosses one)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    best = math.inf
-    for box in obstacles(layout):
-        edges = [(box[k], box[(k + 1) % 4]) for k in range(4)]
-        if any(_segments_cross(a, b, e0, e1) for e0, e1 in edges):
-            return 0.0
-        d = min(min(_seg_point_dist(e0, e1, a), _seg_point_dist(e0, e1, b)) for e0, e1 in edges)
-        d = min(d, min(_seg_point_dist(a, b, c) for c in box))
-        best = min(best, d)
-    return best
+    e0, e1 = _edges(layout)
+    if _crosses(a, b, e0, e1).any():
+        return 0.0
+    d = min(_seg_point_dist(e0, e1, a).min(), _seg_point_dist(e0, e1, b).min(), _seg_point_dist(a, b, e0).min())
+    return float(d)
 
 
 def line_of_sight(layout: dict, a, b, ignore: int | None = None) -> bool:
     """Whether b is visible from a at camera height (walls and landmarks block, except `ignore`)."""
     a, b = np.asarray(a, float), np.asarray(b, float)
-    for k, box in enumerate(obstacles(layout)):
-        if k == ignore:
-            continue
-        if any(_segments_cross(a, b, box[i], box[(i + 1) % 4]) for i in range(4)):
-            return False
-    return True
+    cross = _crosses(a, b, *_edges(layout)).any(axis=1)
+    if ignore is not None and 0 <= ignore < len(cross):
+        cross[ignore] = False
+    return not cross.any()
 
 
 class Geodesic:

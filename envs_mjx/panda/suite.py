@@ -84,15 +84,32 @@ def _container_radius(name: str) -> float:
     return (inner + wall_t) * 1.42
 
 
-def _free(xy, r, taken, clearance=0.02):
-    return all(math.hypot(xy[0] - x, xy[1] - y) >= r + rr + clearance for x, y, rr in taken)
+CLEARANCE = 0.02  # metres between two footprints on the table
 
 
-def _sample_xy(rng, r, taken):
-    for _ in range(500):
-        xy = rng.uniform([C.WORK_X[0] + r, C.WORK_Y[0] + r], [C.WORK_X[1] - r, C.WORK_Y[1] - r])
-        if C.REACH[0] <= math.hypot(*xy) <= C.REACH[1] and _free(xy, r, taken):
-            return [round(float(xy[0]), 4), round(float(xy[1]), 4)]
+def _sample_xy(rng, r, taken, tries: int = 500):
+    """The first of up to ``tries`` uniform draws in the work area that is in reach and clear of
+    ``taken``, or None. Candidates are drawn in blocks and checked at once; the generator is then
+    left exactly where one draw at a time would have left it (after the accepted draw), so the
+    stream, and every instance after this one, is unchanged."""
+    low = np.array([C.WORK_X[0] + r, C.WORK_Y[0] + r])
+    high = np.array([C.WORK_X[1] - r, C.WORK_Y[1] - r])
+    done = 0
+    while done < tries:
+        n = min(tries - done, 16 if done == 0 else tries)
+        state = rng.bit_generator.state
+        xy = low + (high - low) * rng.random((n, 2))  # what rng.uniform(low, high) computes, n times
+        reach = np.hypot(xy[:, 0], xy[:, 1])
+        ok = (C.REACH[0] <= reach) & (reach <= C.REACH[1])
+        for x, y, rr in taken:
+            ok &= np.hypot(xy[:, 0] - x, xy[:, 1] - y) >= r + rr + CLEARANCE
+        hit = np.flatnonzero(ok)
+        if len(hit):
+            k = int(hit[0])
+            rng.bit_generator.state = state
+            rng.random(2 * (k + 1))
+            return [round(float(xy[k, 0]), 4), round(float(xy[k, 1]), 4)]
+        done += n
     return None
 
 

@@ -3,6 +3,8 @@
 import json
 from dataclasses import replace
 
+import pytest
+
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import evaluate
 from adahvla_jax.local_pool import MIN_SHARE, shares
@@ -52,6 +54,7 @@ def _die(blob):
     os._exit(9)
 
 
+@pytest.mark.slow
 def test_by_default_only_a_world_whose_rollouts_split_exactly_is_split(tmp_path):
     from adahvla_jax.worlds import get_world, register_world
     n = 2 * len(load_suite("fake-lh")["splits"]["test"])

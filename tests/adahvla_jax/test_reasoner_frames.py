@@ -66,6 +66,7 @@ def nav_world():
     world.close()
 
 
+@pytest.mark.slow
 def test_a_rendered_boundary_frame_is_lit_rgb_not_the_ray_cast(nav_world):
     views = nav_world.views(0, 0.0, np.arange(2))
     (img,) = nav_world.rendered.render([(0, 0)], (320, 240))

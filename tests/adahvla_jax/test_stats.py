@@ -71,3 +71,20 @@ def test_variance_components_from_a_pilot_pair():
     a, b = _row(p, 4, rng), _row(np.clip(p + 0.1, 0, 1), 4, rng)
     vc = variance_components(a, b)
     assert 0.02 < vc["observed_diff"] < 0.2 and vc["within"] > 0 and vc["draws"] == 4
+
+
+def test_sign_test_is_exact_and_the_race_does_not_promote_on_sparse_discordance():
+    from adapt.race import decide
+    from adahvla_jax.stats import sign_test
+    parent = {f"i{k}": {(0, 0): 0.0} for k in range(72)}
+    child = {k: dict(v) for k, v in parent.items()}
+    for k in range(5):  # five instances won, none lost: the bootstrap's interval excludes 0 ...
+        child[f"i{k}"][(0, 0)] = 1.0
+    s = sign_test(parent, child)
+    assert (s["wins"], s["losses"]) == (5, 0) and s["p"] == pytest.approx(2 / 32)
+    assert paired_difference(parent, child, level=1 - 0.05 / 3)["low"] > 0
+    assert decide(parent, child, 3, last=False, min_gain=0.02)["call"] == "continue"  # ... but p = 0.0625
+    for k in range(5, 9):
+        child[f"i{k}"][(0, 0)] = 1.0
+    assert decide(parent, child, 3, last=False, min_gain=0.02)["call"] == "better"  # 9 of 9: p = 0.0039
+    assert sign_test(parent, parent) == {"wins": 0, "losses": 0, "p": 1.0}

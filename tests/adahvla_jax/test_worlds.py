@@ -53,6 +53,7 @@ def test_a_world_is_one_registration():
         world_of("fake-2-lh")
 
 
+@pytest.mark.slow
 def test_adapt_runs_on_a_registered_world_end_to_end(tmp_path):
     out = tmp_path / "adapt"
     cmd = [sys.executable, "-m", "adahvla_jax.adapt", "--world", "tests.fake_world:WORLD", "--suite", "fake-lh",

@@ -49,6 +49,7 @@ def test_baseline_builds_a_valid_graph_from_the_same_space(tmp_path, name):
             k += next((j for j, n in enumerate(nodes[k:]) if n["parent"] != nodes[k]["parent"]), len(nodes) - k)
 
 
+@pytest.mark.slow
 def test_random_search_is_seeded(tmp_path):
     a, _, _ = _run(tmp_path / "a", "random", budget=3, seed=1)
     b, _, _ = _run(tmp_path / "b", "random", budget=3, seed=1)

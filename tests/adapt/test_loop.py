@@ -11,6 +11,7 @@ from dataclasses import replace
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 
+import pytest
 
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import make_reasoner
@@ -86,6 +87,7 @@ def _graph_summary(out):
             for n in g["nodes"]], g["selected"]
 
 
+@pytest.mark.slow
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     full = tmp_path / "full"
@@ -243,6 +245,7 @@ def base_world(suite):
     return world_of(suite).name
 
 
+@pytest.mark.slow
 def test_lockstep_restarts_search_as_one_after_another(tmp_path):
     """Batching every restart's round (smoke rollouts, scoring) changes nothing: each restart, with
     its own seed and reasoner, builds the same graph and selects the same candidate as alone."""
@@ -255,3 +258,33 @@ def test_lockstep_restarts_search_as_one_after_another(tmp_path):
     bests = run_restarts(together, lambda *_: None)
     assert [(_summary(r), b["index"]) for r, b in zip(together, bests)] == alone
     assert any(len(s) > 1 for s, _ in alone)  # the search proposed something
+
+
+def test_an_edit_that_gives_an_existing_candidate_again_costs_no_rollout(tmp_path):
+    """A proposal whose program (its AST: comments and layout aside) is already a candidate of the
+    restart, e.g. a swap back to an earlier sibling, is recorded on the parent as tried and the
+    agent asked again; only a new program becomes a node."""
+    acfg, ecfg = _cfgs(budget=4)
+    src = get_world("fake").harnesses["initial"].read_text()
+    line = next(ln for ln in src.splitlines(keepends=True) if ln.startswith("def step("))
+    real = next(e for e in space(src) if e.changes)
+
+    class Scripted:
+        reasoner = None
+        proposals = [("comment only", [[line, "# a comment changes no program\n" + line]]),
+                     (real.name, [list(e) for e in real.edits])]
+
+        def revise(self, source, analysis, parent):
+            for name, edits in self.proposals:
+                if name not in analysis["tried"]:
+                    return {"revision": name, "edits": edits, "hypothesis": {"signature": ""}}
+            return None
+
+    r = Restart(tmp_path / "r0", acfg, ecfg, get_world("fake").harnesses["initial"], Scripted(),
+                AdaptationMemory(tmp_path / "mem"), log=lambda *_: None)
+    from adapt.loop import _shape
+    known = {_shape(src): 0}
+    proposal, child, error = r._revise(r.graph.nodes[0], {"tried": []}, known)
+    assert proposal["revision"] == real.name and not error and _shape(child) != _shape(src)
+    assert r.graph.nodes[0]["duplicates"] == ["comment only"]
+    assert "comment only" in r.graph.tried(r.graph.nodes[0])

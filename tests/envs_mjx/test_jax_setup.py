@@ -34,6 +34,7 @@ PROGRAM = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow
 def test_concurrent_batched_cholesky_finishes_on_cpu():
     r = subprocess.run([sys.executable, "-c", PROGRAM], capture_output=True, text=True, timeout=240,
                        env={"JAX_PLATFORMS": "cpu", "PATH": "", "PYTHONPATH": str(ROOT)})

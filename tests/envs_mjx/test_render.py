@@ -190,6 +190,7 @@ def _agree(host, dev):
     assert np.abs(host.depth - dev.depth)[same].max() < 1e-3
 
 
+@pytest.mark.slow
 def test_parity_go2_head_mjx_vs_c_engine():
     from envs_mjx.go2 import suite
     from envs_mjx.go2 import world as gw

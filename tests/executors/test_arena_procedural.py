@@ -117,6 +117,7 @@ def test_one_local_instruction_gets_done_and_it_stops():
     assert P.stages_now(bd.qpos, tables)[0, 0]
 
 
+@pytest.mark.slow
 def test_one_clause_unless_the_instance_follows_all_clauses():
     inst = _inst("arena-lh-l1", "l1-000")
     exact = dict(grasp_miss=0.0, grasp_miss_per_clause=0.0, place_sigma=0.0)

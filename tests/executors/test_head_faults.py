@@ -108,6 +108,7 @@ def score(checkpoint, out):
     return res, [(o["status"], o["decisions"], o["sim_seconds"], o["metrics"]) for o in res["per_instance"]]
 
 
+@pytest.mark.slow
 def test_two_checkpoints_of_one_head_in_one_process_run_on_their_own_weights(tmp_path):
     ck_a = save_params(init_params(seed=2), tmp_path / "a")  # two heads that move on these instances
     ck_b = save_params(init_params(seed=7), tmp_path / "b")

@@ -80,6 +80,7 @@ def test_limit3_stops_when_any_told_landmark_is_near(vla):
     assert acts == ["stop"]
 
 
+@pytest.mark.slow
 def test_ordered_follows_clauses_in_order_and_moves_on_at_intermediate_targets(strong):
     f = frame((SOFA, 0, 3, 6.0), (PLANT, 34, 37, 2.5))
     text = "walk to the red sofa, then stop by the green plant"

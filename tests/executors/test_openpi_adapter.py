@@ -193,6 +193,7 @@ def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     _no_recompile("navila-lh", backend, tmp_path, "navigation")
 
 
+@pytest.mark.slow
 def test_navigation_renders_only_the_frames_the_policy_reads(monkeypatch):
     """The C engine's navigation segment traces an instance's camera only at the ticks where the
     policy infers for it (ChunkedExecutor.reads_frames); the rollouts are the same as when every

@@ -24,6 +24,7 @@ def test_tokenizer_has_one_length_and_ignores_case_and_punctuation():
     assert pixels.tokenize(" ".join(["go"] * 100)).shape == (pixels.TOKENS,)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("world", ["navigation", "tabletop"])
 def test_policy_reads_pixels_state_and_tokens_only(world):
     spec = replace(pixels.SPECS[world], size=(32, 32))
@@ -93,6 +94,7 @@ def test_checkpoint_round_trip_keeps_outputs_and_size(tmp_path):
         pixels.navila(tmp_path / "bad")
 
 
+@pytest.mark.slow
 def test_teacher_records_what_the_student_sees_and_the_experts_labels():
     """Two navila-lh dev instances on the C engine: the expert drives one, the student the other."""
     world = get_world("navigation")
