@@ -23,7 +23,7 @@ def _run(tmp_path, name, budget=4, seed=0):
     return json.loads((tmp_path / name / "graph.json").read_text()), best, initial.read_text()
 
 
-@pytest.mark.parametrize("name", ["random", "hill"])
+@pytest.mark.parametrize("name", [pytest.param("random", marks=pytest.mark.slow), "hill"])
 def test_baseline_builds_a_valid_graph_from_the_same_space(tmp_path, name):
     g, best, initial = _run(tmp_path, name)
     nodes = g["nodes"]

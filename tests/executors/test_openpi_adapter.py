@@ -178,7 +178,8 @@ def test_docs_show_this_policy():
         "docs/executors.md no longer shows the policy of this test"
 
 
-@pytest.mark.parametrize("backend", ["mujoco", pytest.param("mjx", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
 def test_navigation_policy_sees_pixels_and_never_recompiles(backend, tmp_path):
     SEEN.clear()
     run, out = _run("navila-lh", backend)

@@ -41,6 +41,7 @@ def test_policy_reads_pixels_state_and_tokens_only(world):
     assert not jnp.allclose(policy.infer(obs2)["actions"], out)
 
 
+@pytest.mark.slow
 def test_frames_of_another_size_are_resized_to_the_trained_input():
     """--image-size: the cameras render at N x N and the policy resizes to what it was trained at;
     frames at the trained size pass unchanged, a uniform frame stays that colour."""
