@@ -218,8 +218,11 @@ def test_navigation_renders_only_the_frames_the_policy_reads(monkeypatch):
     assert [{k: o[k] for k in keep} for o in some] == [{k: o[k] for k in keep} for o in every]
 
 
+# The C engine only: on MJX the table top's segment compiling once and matching the C engine is
+# test_arm_engine's, both cameras rendering alike test_render's, and an openpi policy on MJX that
+# never recompiles is the navigation test's above (this one cost 97 s of MJX compile on a CPU).
 @pytest.mark.slow
-@pytest.mark.parametrize("backend", ["mujoco", "mjx"])
+@pytest.mark.parametrize("backend", ["mujoco"])
 def test_table_top_policy_sees_both_cameras_and_never_recompiles(backend, tmp_path):
     SEEN.clear()
     run, out = _run("arena-lh-l1", backend)
