@@ -68,18 +68,28 @@ def repo_relative(path: str) -> str:
 
 
 def compact(src: Path, dst: Path) -> None:
-    """The files a page needs from a run folder (no evidence, no candidates' sources); results
-    files name their harness relative to the checkout."""
+    """The files a page needs from a run folder (no evidence, no candidates' sources), naming no
+    folder of the machine they were made on."""
     keep = ["results.json", "selected.json", "config.json", "timings.json", "restart_*/selected.json",
             "restart_*/test/c*/results.json", "baselines/test_*/results.json"]
     for pattern in keep:
         for f in src.glob(pattern):
             out = dst / f.relative_to(src)
             out.parent.mkdir(parents=True, exist_ok=True)
-            doc = json.loads(f.read_text())
-            if isinstance(doc, dict) and "harness_path" in doc:
-                doc["harness_path"] = repo_relative(doc["harness_path"])
-            out.write_text(json.dumps(doc, indent=1))
+            out.write_text(json.dumps(_scrub(json.loads(f.read_text()), src), indent=1))
+
+
+def _scrub(doc, run: Path):
+    """Every absolute path in a run file made machine-free: relative to the run folder inside it,
+    relative to the checkout inside one, else its last part (the models' unpacked copy, say)."""
+    if isinstance(doc, dict):
+        return {k: _scrub(v, run) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [_scrub(v, run) for v in doc]
+    if isinstance(doc, str) and doc.startswith("/"):
+        p = Path(doc)
+        return str(p.relative_to(run.resolve())) if p.is_relative_to(run.resolve()) else repo_relative(doc)
+    return doc
 
 
 def make_runs(spec: dict, only: set | None) -> None:
