@@ -162,11 +162,6 @@ def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run
     if cfg.rollout.repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {cfg.rollout.repeats}")
     harness_options(cfg.harness.ablate)  # an unknown ablation fails here, before anything is built
-    from adahvla_jax.local_pool import prestart, shares
-    per_candidate = len(suite["splits"][cfg.split][: cfg.limit or None]) * len(cfg.rollout.draws())
-    want = cfg.rollout.local_processes or (0 if world.split_exact else 1)
-    prestart(shares(cfg.env.backend, per_candidate, want, offline=not hasattr(reasoner, "call_log")),
-             (type(world).__module__,))  # the batches' local processes start while the executor builds
     from adahvla_jax.heads import build_executor
     executor = build_executor(cfg, world, executor_name(cfg, world))
     return Run(cfg, world, suite, executor, reasoner)
