@@ -57,8 +57,18 @@ def shares(backend: str, n_items: int, requested: int, offline: bool) -> int:
 def _init(progress: mp.Queue, cache_dir: str) -> None:
     global _worker_progress
     _worker_progress = progress
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     from envs_mjx.jax_setup import compilation_cache
     compilation_cache(cache_dir or None)
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a worker: leave when the process that started it has gone (killed, say), instead of
+    rolling out the rest of a share that nobody will read."""
+    import time
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(1)
 
 
 def _run_share(blob: bytes):

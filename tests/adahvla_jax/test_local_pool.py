@@ -66,3 +66,25 @@ def test_by_default_only_a_world_whose_rollouts_split_exactly_is_split(tmp_path)
         assert evaluate(forced, None, show_progress=False)["local_processes"] == 2
     finally:
         register_world(replace(get_world("fake"), split_exact=True))
+
+
+def test_a_local_process_leaves_with_the_process_that_started_it():
+    """A run killed mid-batch (SIGKILL: no clean-up of its own) leaves no worker rolling out the
+    rest of its share."""
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+    script = ("import time, adahvla_jax.local_pool as lp\n"
+              "pool, _ = lp._get_pool(1)\npool.submit(time.sleep, 600)\n"
+              "print(*pool._processes, flush=True)\ntime.sleep(600)\n")
+    run = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    worker = int(run.stdout.readline())
+    time.sleep(1)
+    run.kill()
+    run.wait()
+    stat = Path(f"/proc/{worker}/stat")
+    deadline = time.monotonic() + 20
+    while stat.exists() and stat.read_text().split(")")[-1].split()[0] != "Z" and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not stat.exists() or stat.read_text().split(")")[-1].split()[0] == "Z"
