@@ -1,8 +1,6 @@
 import collections
 import hashlib
 import json
-import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +11,7 @@ from envs_mjx.go2.language import parse_instruction
 from envs_mjx.go2.layouts import check_layout, make_layout
 from envs_mjx.go2.nav_task import episode_metrics, goal_progress
 from envs_mjx.pools import balanced_order, prefix_imbalance
+from tests.git_history import json_at
 
 
 @pytest.mark.slow
@@ -103,17 +102,8 @@ def test_test_split_is_version_2s():
 V3_COMMIT = "ef5fd56"  # the commit that wrote version 3's data file
 
 
-def _git_file(commit: str, path: str) -> dict:
-    root = Path(__file__).resolve().parents[2]
-    try:
-        out = subprocess.run(["git", "-C", str(root), "show", f"{commit}:{path}"], capture_output=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        pytest.skip("git history is not available here")
-    return json.loads(out.stdout)
-
-
 def test_version_4_keeps_every_version_3_record():
-    old, new = _git_file(V3_COMMIT, "envs_mjx/go2/data/navila_lh_v3.json"), suite.load()
+    old, new = json_at(V3_COMMIT, "envs_mjx/go2/data/navila_lh_v3.json"), suite.load()
     assert old["version"] == "navila-lh/3"
     n, m = len(old["instances"]), len(old["layouts"])
     assert new["instances"][:n] == old["instances"] and new["layouts"][:m] == old["layouts"]

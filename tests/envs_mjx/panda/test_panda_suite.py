@@ -2,14 +2,13 @@
 
 import collections
 import json
-import subprocess
-from pathlib import Path
 
 import pytest
 
 from envs_mjx.panda import predicates as P
 from envs_mjx.panda import suite
 from envs_mjx.pools import prefix_imbalance
+from tests.git_history import json_at
 
 
 @pytest.mark.slow
@@ -48,19 +47,10 @@ def test_suite_shape(name):
 OLD = {"arena-lh-l1": ("76b02cb", "arena_lh_l1_v2.json"), "arena-lh-l2": ("76b02cb", "arena_lh_l2_v3.json")}
 
 
-def _git_file(commit: str, path: str) -> dict:
-    root = Path(__file__).resolve().parents[3]
-    try:
-        out = subprocess.run(["git", "-C", str(root), "show", f"{commit}:{path}"], capture_output=True, check=True)
-    except (OSError, subprocess.CalledProcessError):
-        pytest.skip("git history is not available here")
-    return json.loads(out.stdout)
-
-
 @pytest.mark.parametrize("name", suite.SUITES)
 def test_new_version_keeps_every_earlier_record(name):
     commit, file = OLD[name]
-    old, new = _git_file(commit, f"envs_mjx/panda/data/{file}"), suite.load(name)
+    old, new = json_at(commit, f"envs_mjx/panda/data/{file}"), suite.load(name)
     assert old["version"] == f"{name}/{suite.VERSIONS[name] - 1}"
     n = len(old["instances"])
     assert new["instances"][:n] == old["instances"]  # every record, in order
