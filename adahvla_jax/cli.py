@@ -231,7 +231,8 @@ def _main(args) -> int:
         cfg = config_from_args(args, process, processes)
         reasoner = make_reasoner(cfg, api_key=os.environ.get(args.api_key_env))
         share_budget(spend_budget(args), reasoner)
-        results = evaluate(cfg, args.out, show_progress=not args.no_progress, reasoner=reasoner)
+        results = evaluate(cfg, args.out, show_progress=not args.no_progress, reasoner=reasoner,
+                           prestart=True)
     except (ValueError, FileNotFoundError, ImportError, AttributeError, ReasonerFatal) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

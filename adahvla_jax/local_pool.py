@@ -23,6 +23,7 @@ import multiprocessing as mp
 import os
 import pickle
 import queue
+import signal
 import sys
 import threading
 from concurrent.futures import ProcessPoolExecutor
@@ -83,6 +84,35 @@ def _run_share(blob: bytes):
                      lambda R, n: _worker_progress.put((token, R, n)))
 
 
+def _warm(modules: tuple) -> None:
+    """In a worker at its start: import what its shares need (JAX, MuJoCo, the engine, the world)."""
+    import importlib
+    for m in ("adahvla_jax.engine", "adahvla_jax.evidence", *modules):
+        importlib.import_module(m)
+
+
+def prestart(n: int, modules: tuple = ()) -> None:
+    """Start the n - 1 local processes of batches that will be split n ways, and their imports,
+    now, while the caller builds its run: the first split batch then does not wait for them."""
+    if n > 1:
+        pool, _ = _get_pool(n - 1)
+        for _ in range(n - 1):
+            _submit(pool, _warm, tuple(modules))
+
+
+def _submit(pool: ProcessPoolExecutor, fn, *args):
+    """pool.submit, where a process it starts has SIGINT blocked from its first instruction: Ctrl-C
+    is the calling run's to handle (it shuts the pool down), and a worker still importing would
+    print a traceback of its own. The signal mask is per thread and survives exec."""
+    if not hasattr(signal, "pthread_sigmask"):
+        return pool.submit(fn, *args)
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
 def _get_pool(n: int) -> tuple[ProcessPoolExecutor, mp.Queue]:
     global _pool, _pool_size, _progress
     if _pool is None or _pool_size < n:
@@ -130,7 +160,7 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
     except (pickle.PicklingError, TypeError, AttributeError):
         return here(range(len(items)), progress, timing, threads * n), 1
     pool, progress_q = _get_pool(n - 1)
-    futures = [pool.submit(_run_share, blob) for blob in blobs[1:]]
+    futures = [_submit(pool, _run_share, blob) for blob in blobs[1:]]
     live = {k: len(idx) for k, idx in enumerate(parts)}
     reached = {k: -1 for k in live}
     lock = threading.Lock()

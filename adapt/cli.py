@@ -142,7 +142,7 @@ def run(args, key: str | None = None, budget=None) -> dict:
     acfg, ecfg = _configs(args)
     shared = AdaptationMemory(args.memory) if args.memory else None
     with timer.phase("start-up (world, suite, executor)"):
-        base = build_run(ecfg, key)  # resolves the world, suite, executor: bad input fails here, before any rollout
+        base = build_run(ecfg, key, prestart=True)  # resolves the world, suite, executor: bad input fails here, before any rollout
     share_budget(budget, base.reasoner)
     check_suite_version(out, base.suite["version"])
     # written once the start has succeeded: a run that failed at start leaves nothing a rerun would overwrite

@@ -142,8 +142,10 @@ def candidate_rollout(rollout, name: str, seeds: dict, repeats: dict):
     return replace(rollout, repeats=repeats.get(name, rollout.repeats))
 
 
-def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run:
-    """Resolve a config: its world, suite and split, executor and reasoner (errors name the input)."""
+def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None, prestart: bool = False) -> Run:
+    """Resolve a config: its world, suite and split, executor and reasoner (errors name the input).
+    ``prestart`` (the command lines): the local processes that a candidate's batch on the split is
+    split over start now, with their imports, while the executor builds."""
     from adahvla_jax.engine import EVIDENCE_FRAMES, default_evidence_frames
     world = world_of(cfg.env.suite)
     if reasoner is None:
@@ -162,6 +164,12 @@ def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None) -> Run
     if cfg.rollout.repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {cfg.rollout.repeats}")
     harness_options(cfg.harness.ablate)  # an unknown ablation fails here, before anything is built
+    if prestart:
+        from adahvla_jax import local_pool
+        per_candidate = len(suite["splits"][cfg.split][: cfg.limit or None]) * len(cfg.rollout.draws())
+        want = cfg.rollout.local_processes or (0 if world.split_exact else 1)
+        local_pool.prestart(local_pool.shares(cfg.env.backend, per_candidate, want,
+                                              offline=not hasattr(reasoner, "call_log")), (type(world).__module__,))
     from adahvla_jax.heads import build_executor
     executor = build_executor(cfg, world, executor_name(cfg, world))
     return Run(cfg, world, suite, executor, reasoner)
@@ -198,9 +206,9 @@ def make_reasoner(cfg: EvalConfig, world: World | None = None, api_key: str | No
 
 
 def evaluate(cfg: EvalConfig, out: Path | None = None, api_key: str | None = None,
-             show_progress: bool = True, reasoner=None) -> dict:
+             show_progress: bool = True, reasoner=None, prestart: bool = False) -> dict:
     """Evaluate cfg.harness.harness on cfg.split; writes results.json, evidence/ and a plot to out."""
-    run = build_run(cfg, api_key, reasoner)
+    run = build_run(cfg, api_key, reasoner, prestart)
     name = cfg.harness.harness
     results = run.score({name: run.harness(name)}, {name: out}, show_progress=show_progress)[name]
     if out and cfg.process == 0 and run.world.plot:

@@ -68,18 +68,21 @@ def test_by_default_only_a_world_whose_rollouts_split_exactly_is_split(tmp_path)
         register_world(replace(get_world("fake"), split_exact=True))
 
 
-def test_a_local_process_leaves_with_the_process_that_started_it():
-    """A run killed mid-batch (SIGKILL: no clean-up of its own) leaves no worker rolling out the
-    rest of its share."""
+def test_a_local_process_ignores_ctrl_c_and_leaves_with_the_process_that_started_it():
+    """Ctrl-C is the run's to handle (a worker still importing would print a traceback), and a run
+    killed mid-batch (SIGKILL: no clean-up of its own) leaves no worker rolling out its share."""
     import subprocess
     import sys
     import time
     from pathlib import Path
     script = ("import time, adahvla_jax.local_pool as lp\n"
-              "pool, _ = lp._get_pool(1)\npool.submit(time.sleep, 600)\n"
+              "pool, _ = lp._get_pool(1)\nlp._submit(pool, time.sleep, 600)\n"
               "print(*pool._processes, flush=True)\ntime.sleep(600)\n")
     run = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     worker = int(run.stdout.readline())
+    status = Path(f"/proc/{worker}/status").read_text()
+    blocked = int(next(line for line in status.splitlines() if line.startswith("SigBlk:")).split()[1], 16)
+    assert blocked & (1 << (2 - 1)), "SIGINT is not blocked in the local process"  # SIGINT is signal 2
     time.sleep(1)
     run.kill()
     run.wait()
