@@ -14,7 +14,8 @@
   rollout must fall or stay flat as the batch grows. Target: 240 in <= 45 s.
 
 Every part is warm (a first small batch compiles; the persistent compilation cache is off, so the
-figures do not depend on an earlier run). Writes ``bench/results/scoring_<device>_<backend>.json``
+figures do not depend on an earlier run). The local processes start while the run builds, as in
+the command lines; they compile their own programs in their first share. Writes ``bench/results/scoring_<device>_<backend>.json``
 and a PNG beside it.
 """
 
@@ -63,7 +64,7 @@ def main(argv=None) -> int:
     from envs_mjx.physics import default_backend
     backend = default_backend()
     run = build_run(EvalConfig(env=EnvConfig(suite=args.suite, backend=backend), split="test",
-                               rollout=RolloutConfig(repeats=3)))
+                               rollout=RolloutConfig(repeats=3)), prestart=True)  # as the command lines do
     path = run.harness("initial")
     test, pool = run.suite["splits"]["test"], run.suite["splits"]["adapt"]
     doc = {"bench": "scoring", "suite": args.suite, "backend": backend, "harness": "initial", **provenance(),
