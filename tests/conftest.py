@@ -5,6 +5,13 @@ import os
 
 import pytest
 
+# The suite compiles with XLA's backend (LLVM) optimisation off: compiling is most of what an MJX
+# test costs on a CPU (the Panda's MJX segment 98 -> 61 s, its render parity 51 -> 26 s), and the
+# pinned outcomes (tests/golden) come out the same at both levels. Set before JAX starts, so every
+# worker and every CLI a test runs in a subprocess inherits it.
+if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 # MJX on a CPU needs an XLA flag before JAX starts (deep kinematic chains; see docs/architecture.md).
 from envs_mjx.jax_setup import CACHE_ENV, prepare_jax  # noqa: E402
 

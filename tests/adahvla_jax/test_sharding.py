@@ -33,8 +33,10 @@ print(json.dumps({"devices": len(jax.local_devices()), "compiled_for": prog._cac
 
 
 def _run(devices: int) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(ROOT),
-               XLA_FLAGS=f"--xla_cpu_use_fusion_emitters=false --xla_force_host_platform_device_count={devices}")
+    flags = os.environ.get("XLA_FLAGS", "")  # the suite's (tests/conftest.py), plus the device count
+    if "--xla_cpu_use_fusion_emitters" not in flags:
+        flags += " --xla_cpu_use_fusion_emitters=false"
+    env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count={devices}")
     p = subprocess.run([sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-2000:]
     return json.loads(p.stdout.strip().splitlines()[-1])
