@@ -86,8 +86,12 @@ def test_a_local_process_ignores_ctrl_c_and_leaves_with_the_process_that_started
     time.sleep(1)
     run.kill()
     run.wait()
-    stat = Path(f"/proc/{worker}/stat")
+    def gone() -> bool:  # exited: no process, or a zombie nobody has reaped yet
+        try:
+            return Path(f"/proc/{worker}/stat").read_text().split(")")[-1].split()[0] == "Z"
+        except FileNotFoundError:
+            return True
     deadline = time.monotonic() + 20
-    while stat.exists() and stat.read_text().split(")")[-1].split()[0] != "Z" and time.monotonic() < deadline:
+    while not gone() and time.monotonic() < deadline:
         time.sleep(0.2)
-    assert not stat.exists() or stat.read_text().split(")")[-1].split()[0] == "Z"
+    assert gone(), "the local process outlived the run that started it"
