@@ -84,20 +84,18 @@ def _run_share(blob: bytes):
                      lambda R, n: _worker_progress.put((token, R, n)))
 
 
-def _warm(modules: tuple) -> None:
-    """In a worker at its start: import what its shares need (JAX, MuJoCo, the engine, the world)."""
-    import importlib
-    for m in ("adahvla_jax.engine", "adahvla_jax.evidence", *modules):
-        importlib.import_module(m)
+def _warm() -> None:
+    """In a worker at its start: import what its shares need (JAX, MuJoCo, the engine, the worlds)."""
+    import adahvla_jax.engine, adahvla_jax.evidence, adahvla_jax.worlds  # noqa: E401, F401
 
 
-def prestart(n: int, modules: tuple = ()) -> None:
+def prestart(n: int) -> None:
     """Start the n - 1 local processes of batches that will be split n ways, and their imports,
     now, while the caller builds its run: the first split batch then does not wait for them."""
     if n > 1:
         pool, _ = _get_pool(n - 1)
         for _ in range(n - 1):
-            _submit(pool, _warm, tuple(modules))
+            _submit(pool, _warm)
 
 
 def _submit(pool: ProcessPoolExecutor, fn, *args):

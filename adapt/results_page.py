@@ -76,11 +76,11 @@ def compact(src: Path, dst: Path) -> None:
         for f in src.glob(pattern):
             out = dst / f.relative_to(src)
             out.parent.mkdir(parents=True, exist_ok=True)
-            out.write_text(json.dumps(_scrub(json.loads(f.read_text()), src), indent=1))
+            out.write_text(json.dumps(_scrub(json.loads(f.read_text()), src.resolve()), indent=1))
 
 
 def _scrub(doc, run: Path):
-    """Every absolute path in a run file made machine-free: relative to the run folder inside it,
+    """(``run``: the run folder, resolved.) Every absolute path in a run file made machine-free: relative to the run folder inside it,
     relative to the checkout inside one, else its last part (the models' unpacked copy, say)."""
     if isinstance(doc, dict):
         return {k: _scrub(v, run) for k, v in doc.items()}
@@ -88,7 +88,7 @@ def _scrub(doc, run: Path):
         return [_scrub(v, run) for v in doc]
     if isinstance(doc, str) and doc.startswith("/"):
         p = Path(doc)
-        return str(p.relative_to(run.resolve())) if p.is_relative_to(run.resolve()) else repo_relative(doc)
+        return str(p.relative_to(run)) if p.is_relative_to(run) else repo_relative(doc)
     return doc
 
 

@@ -87,12 +87,10 @@ class Run:
         evidence = EvidenceLog(dirs, items, level) if dirs and all(dirs) and level != "none" else None
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
         t0, timing = time.perf_counter(), {}
-        from adahvla_jax.local_pool import run_split, shares
-        remote = any(hasattr(r, "call_log") for r in [self.reasoner, *reasoners.values()])  # an LLM client
-        want = cfg.rollout.local_processes or (0 if self.world.split_exact else 1)
-        split = shares(cfg.env.backend, len(items), want, offline=not remote)
-        from harness.reasoners.openai_compat import fatal_reasoner
+        from adahvla_jax.local_pool import run_split
         backends = [self.reasoner, *reasoners.values()]
+        split = local_shares(cfg, self.world, len(items), backends)
+        from harness.reasoners.openai_compat import fatal_reasoner
 
         with bar(len(items), label, "rollout", show_progress) as b:
             def progress(R, n_active):  # after each boundary: rollouts ended so far; a dead reasoner stops the batch
@@ -165,14 +163,20 @@ def build_run(cfg: EvalConfig, api_key: str | None = None, reasoner=None, presta
         raise ValueError(f"repeats must be at least 1, got {cfg.rollout.repeats}")
     harness_options(cfg.harness.ablate)  # an unknown ablation fails here, before anything is built
     if prestart:
-        from adahvla_jax import local_pool
+        from adahvla_jax.local_pool import prestart as start_local_processes
         per_candidate = len(suite["splits"][cfg.split][: cfg.limit or None]) * len(cfg.rollout.draws())
-        want = cfg.rollout.local_processes or (0 if world.split_exact else 1)
-        local_pool.prestart(local_pool.shares(cfg.env.backend, per_candidate, want,
-                                              offline=not hasattr(reasoner, "call_log")), (type(world).__module__,))
+        start_local_processes(local_shares(cfg, world, per_candidate, [reasoner]))
     from adahvla_jax.heads import build_executor
     executor = build_executor(cfg, world, executor_name(cfg, world))
     return Run(cfg, world, suite, executor, reasoner)
+
+
+def local_shares(cfg: EvalConfig, world: World, n_items: int, reasoners: list) -> int:
+    """How many local processes a batch of n_items is split over (adahvla_jax.local_pool.shares):
+    by default only in a world whose rollouts split exactly, and never with an LLM client."""
+    from adahvla_jax.local_pool import shares
+    want = cfg.rollout.local_processes or (0 if world.split_exact else 1)
+    return shares(cfg.env.backend, n_items, want, offline=not any(hasattr(r, "call_log") for r in reasoners))
 
 
 def executor_name(cfg: EvalConfig, world: World | None = None) -> str:
