@@ -53,6 +53,7 @@ def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> 
     seg = np.asarray(seg)
     depth = np.asarray(depth, np.float32)
     H, W = seg.shape
+    edge, cut = _outline(seg, depth, occluders)
     out = {}
     for code in np.unique(seg):
         code = int(code)
@@ -61,20 +62,33 @@ def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> 
         mask = seg == code
         rows, cols = np.nonzero(mask)
         d = depth[mask]
-        cut, outline = 0, 0
-        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-            r2, c2 = rows + dr, cols + dc
-            off = (r2 < 0) | (r2 >= H) | (c2 < 0) | (c2 >= W)
-            r2c, c2c = np.clip(r2, 0, H - 1), np.clip(c2, 0, W - 1)
-            other = seg[r2c, c2c]
-            edge = off | (other != code)
-            nearer = (~off) & (other != code) & (other >= occluders) & (depth[r2c, c2c] < depth[rows, cols] - 0.05)
-            outline += int(edge.sum())
-            cut += int((off | nearer).sum())
         out[code] = Blob(code, int(mask.sum()), float(rows.mean()), float(cols.mean()),
                          (int(cols.min()), int(cols.max())), (int(rows.min()), int(rows.max())), float(d.min()), float(np.median(d)),
-                         cut / max(outline, 1), W)
+                         int(cut[mask].sum()) / max(int(edge[mask].sum()), 1), W)
     return out
+
+
+def _outline(seg: np.ndarray, depth: np.ndarray, occluders: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, of its 4 neighbours: how many are outline (the border or another code) and how
+    many of those cut the blob (the border, or a nearer occluder of another code)."""
+    edge = np.zeros(seg.shape, np.int32)
+    cut = np.zeros(seg.shape, np.int32)
+    below = depth - 0.05
+    for a in (0, 1):  # rows, then columns: each pixel against its next and its previous neighbour
+        lo, hi = [slice(None)] * 2, [slice(None)] * 2
+        lo[a], hi[a] = slice(None, -1), slice(1, None)
+        lo, hi = tuple(lo), tuple(hi)
+        differs = seg[lo] != seg[hi]
+        edge[lo] += differs
+        edge[hi] += differs
+        cut[lo] += differs & (seg[hi] >= occluders) & (depth[hi] < below[lo])
+        cut[hi] += differs & (seg[lo] >= occluders) & (depth[lo] < below[hi])
+        for end in (0, -1):  # the border
+            side = [slice(None)] * 2
+            side[a] = end
+            edge[tuple(side)] += 1
+            cut[tuple(side)] += 1
+    return edge, cut
 
 
 def difficulty(blob: Blob, full_pixels: float, far_m: float, viewpoint: float = 0.0) -> float:

@@ -143,3 +143,31 @@ def test_task_status_needs_a_frame_for_every_remaining_goal():
 def test_bad_skill_is_refused():
     with pytest.raises(ValueError, match="reasoner-skill"):
         PerceivingReasoner(skill=1.5)
+
+
+def _outline_by_pixel(seg, depth, code, occluders):
+    """The blob's outline and cut counted neighbour by neighbour (what blobs() vectorises)."""
+    H, W = seg.shape
+    cut = outline = 0
+    for r, c in zip(*np.nonzero(seg == code)):
+        for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            r2, c2 = r + dr, c + dc
+            if not (0 <= r2 < H and 0 <= c2 < W):
+                cut, outline = cut + 1, outline + 1
+            elif seg[r2, c2] != code:
+                outline += 1
+                cut += int(seg[r2, c2] >= occluders and depth[r2, c2] < depth[r, c] - np.float32(0.05))
+    return cut, outline
+
+
+def test_blob_outlines_match_a_neighbour_by_neighbour_count():
+    from harness.reasoners.perception import blobs
+    rng = np.random.default_rng(3)
+    for trial in range(40):
+        H, W = ((30, 40), (7, 5), (1, 9))[trial % 3]
+        seg = rng.integers(-1, 6, (H, W)).astype(np.int16)
+        depth = np.round(rng.random((H, W)) * 6, 1).astype(np.float32)
+        for code, b in blobs(seg, depth, 0, 2).items():
+            cut, outline = _outline_by_pixel(seg, depth, code, 2)
+            assert b.occlusion == cut / max(outline, 1)
+            assert b.pixels == int((seg == code).sum())
