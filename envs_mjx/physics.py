@@ -144,15 +144,17 @@ class CPhysics:
         self.nthread = nthread or max(1, min(os.cpu_count() or 1, 8))
         self._datas = [mujoco.MjData(model) for _ in range(self.nthread)]
         self._scratch = mujoco.MjData(model)
-        self._rollout = rollout.Rollout(nthread=self.nthread)
-        self._inline = rollout.Rollout(nthread=0)  # on the calling thread: a few instances don't pay for the pool
+        # on the calling thread: a few instances, or one engine thread, don't pay for a pool (a pool
+        # of one thread costs about a tenth of each step in hand-offs)
+        self._inline = rollout.Rollout(nthread=0)
+        self._rollout = rollout.Rollout(nthread=self.nthread) if self.nthread > 1 else self._inline
         self.nstate = mujoco.mj_stateSize(model, _STATE)
         self.camera = camera
         self._geomgroup = np.array(camera.geomgroup, np.uint8)
 
     def close(self):
-        self._rollout.close()
-        self._inline.close()
+        for pool in {id(p): p for p in (self._rollout, self._inline)}.values():
+            pool.close()
         if getattr(self, "_threads", None) is not None:
             self._threads.shutdown()
 
