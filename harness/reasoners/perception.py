@@ -49,23 +49,32 @@ class Blob:
 
 def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> dict[int, Blob]:
     """Blobs of every code >= min_code. A neighbour pixel occludes when its code is >= occluders
-    (a thing, not floor or table), differs, and is nearer by more than 5 cm."""
+    (a thing, not floor or table), differs, and is nearer by more than 5 cm. (Depths are finite:
+    ray distances within the camera's range.)"""
     seg = np.asarray(seg)
     depth = np.asarray(depth, np.float32)
     H, W = seg.shape
     edge, cut = _outline(seg, depth, occluders)
-    out = {}
-    for code in np.unique(seg):
-        code = int(code)
-        if code < min_code:
-            continue
-        mask = seg == code
-        rows, cols = np.nonzero(mask)
-        d = depth[mask]
-        out[code] = Blob(code, int(mask.sum()), float(rows.mean()), float(cols.mean()),
-                         (int(cols.min()), int(cols.max())), (int(rows.min()), int(rows.max())), float(d.min()), float(np.median(d)),
-                         int(cut[mask].sum()) / max(int(edge[mask].sum()), 1), W)
-    return out
+    flat = seg.ravel()
+    px = np.flatnonzero(flat >= min_code)
+    if not len(px):
+        return {}
+    order = np.lexsort((depth.ravel()[px], flat[px]))  # by code, then by depth within a code
+    px = px[order]
+    code, d = flat[px], depth.ravel()[px]
+    starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
+    n = np.diff(np.r_[starts, len(px)])
+    rows, cols = px // W, px % W
+    mid = starts + (n - 1) // 2  # the median: the middle depth, or the mean of the middle two
+    median = np.where(n % 2 == 1, d[mid], (d[mid] + d[np.minimum(mid + 1, len(px) - 1)]) / np.float32(2))
+    sums = {k: np.add.reduceat(v, starts) for k, v in
+            (("row", rows), ("col", cols), ("cut", cut.ravel()[px]), ("edge", edge.ravel()[px]))}
+    lo = {k: np.minimum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
+    hi = {k: np.maximum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
+    return {int(code[s]): Blob(int(code[s]), int(n[k]), float(sums["row"][k] / n[k]), float(sums["col"][k] / n[k]),
+                               (int(lo["col"][k]), int(hi["col"][k])), (int(lo["row"][k]), int(hi["row"][k])),
+                               float(d[s]), float(median[k]), int(sums["cut"][k]) / max(int(sums["edge"][k]), 1), W)
+            for k, s in enumerate(starts)}
 
 
 def _outline(seg: np.ndarray, depth: np.ndarray, occluders: int) -> tuple[np.ndarray, np.ndarray]:

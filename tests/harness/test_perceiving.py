@@ -160,7 +160,7 @@ def _outline_by_pixel(seg, depth, code, occluders):
     return cut, outline
 
 
-def test_blob_outlines_match_a_neighbour_by_neighbour_count():
+def test_blobs_match_a_pixel_by_pixel_count():
     from harness.reasoners.perception import blobs
     rng = np.random.default_rng(3)
     for trial in range(40):
@@ -169,5 +169,9 @@ def test_blob_outlines_match_a_neighbour_by_neighbour_count():
         depth = np.round(rng.random((H, W)) * 6, 1).astype(np.float32)
         for code, b in blobs(seg, depth, 0, 2).items():
             cut, outline = _outline_by_pixel(seg, depth, code, 2)
+            rows, cols = np.nonzero(seg == code)
+            d = depth[seg == code]
             assert b.occlusion == cut / max(outline, 1)
-            assert b.pixels == int((seg == code).sum())
+            assert (b.pixels, b.row, b.col, b.rows, b.cols) == (len(rows), rows.mean(), cols.mean(),
+                                                                (rows.min(), rows.max()), (cols.min(), cols.max()))
+            assert (b.near, b.depth) == (d.min(), np.median(d))
