@@ -87,6 +87,24 @@ def test_walls_stop_the_base():
     assert np.linalg.norm(xy - x0[:2]) < 20.0 - 1.0  # something stopped it
 
 
+def test_c_engine_states_do_not_depend_on_its_thread_count():
+    d = suite.load()
+    layouts = {lay["name"]: lay for lay in d["layouts"]}
+    insts = d["instances"][:24]  # more than the few a pool is skipped for
+    runs = []
+    for nthread in (1, 2):
+        c = NavBatch(BatchConfig(backend="mujoco", width=16, height=12, nthread=nthread), insts, layouts)
+        s = c.init()
+        yaw = c.physics.qpos(s)[:, 2]
+        for t in range(150):  # forward, then turning into whatever is near: contacts included
+            ctrl = np.stack([np.cos(yaw), np.sin(yaw), np.full_like(yaw, 0.5 if t > 75 else 0.0)], -1)
+            s = c.physics.step(s, ctrl, c.nsub)
+        runs.append((s, c.frames_host(s)))
+        c.close()
+    (s1, f1), (s2, f2) = runs
+    assert np.array_equal(s1, s2) and all(np.array_equal(a, b) for a, b in zip(f1, f2))
+
+
 def test_c_engine_blow_up_is_reported_not_hidden():
     c = _batch("mujoco", n=2)
     s = c.init()
