@@ -31,6 +31,7 @@ class OpenBatch:
         self.lanes = min(len(calls), pool.concurrency)  # calls that can run at once
         self.hard = now + (pool.timeout + pool.ask_budget) * math.ceil(len(calls) / pool.concurrency) + 5.0
         self.asking, self.ask_since, self.ask_wall = 0, 0.0, 0.0  # time with an ask being served
+        self.ask_until = now  # when the last stretch of asking ended (none yet: the batch's start)
         self.ask_ids: set[int] = set()  # threads of one worker send their asks in any order
 
     def harness_wall(self, now: float) -> float:
@@ -172,8 +173,8 @@ class Candidate:
         b.ask_ids.add(msg["ask_id"])
         c.asks += 1
         c.ask_start = t
-        if not b.asking:
-            b.ask_since = t
+        if not b.asking:  # an ask read while the loop was still serving another counts from then on
+            b.ask_since = max(t, b.ask_until)
         b.asking += 1
         pool.serve_async(self, self.worker, c, msg["ask_id"], msg["kind"], msg["payload"])
 
@@ -187,6 +188,7 @@ class Candidate:
         b.asking -= 1
         if not b.asking:
             b.ask_wall += now - b.ask_since
+            b.ask_until = now
         self.worker.send(reply)
 
     def results(self, pool, msg: dict) -> None:
