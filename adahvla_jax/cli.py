@@ -135,6 +135,10 @@ def add_processes_option(ap) -> None:
                     help="C engine: split each large batch over N processes of this machine (1: one process; "
                          "default 0: one per core, at most 8, in a world whose rollouts come out the same split "
                          "(navigation), else one; the table top's differ in the last digits when split)")
+    ap.add_argument("--max-batch", type=int, default=0, metavar="N",
+                    help="C engine: at most N rollouts in one batch, more run as parts one after another (each "
+                         "instance steps its own copy of the scene's model: a table-top copy is 40 MB); default "
+                         "0: the world's limit (table top 256, navigation none)")
 
 
 def add_evidence_frames_option(ap, levels=("none", "decisions", "frames")) -> None:
@@ -194,7 +198,7 @@ def config_from_args(args, process: int = 0, processes: int = 1):
         rollout=RolloutConfig(repeats=args.repeats, seed=args.seeds[0] if args.seeds else args.seed, seeds=args.seeds,
                               decision_timeout_s=args.decision_timeout,
                               max_decisions=args.max_decisions, sandbox=args.sandbox,
-                              local_processes=args.local_processes, evidence_frames=args.evidence_frames,
+                              local_processes=args.local_processes, max_batch=args.max_batch, evidence_frames=args.evidence_frames,
                               evidence=args.evidence),
         split=args.split, limit=args.limit, process=process, processes=processes)
 

@@ -60,6 +60,9 @@ class RolloutConfig:
     # per core where the world's rollouts are known to come out the same split, World.split_exact,
     # else one; adahvla_jax.local_pool)
     local_processes: int = 0
+    # at most this many rollouts in one batch; more run as parts one after another, each padded and
+    # scored as a batch of its own (0: the world's limit on the C engine, World.max_batch)
+    max_batch: int = 0
     sandbox: str = "auto"  # harness worker isolation: "auto" | "bwrap" | "weak" (harness.isolation)
     # the evidence files' frames: "raycast" (the boundary view) or "rendered" (lit RGB at the reasoner's
     # 320x240); "" = rendered where JAX has an accelerator, raycast on a CPU (engine.default_evidence_frames)

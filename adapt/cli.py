@@ -106,7 +106,7 @@ def _configs(args):
                       executor=ExecutorConfig(name=args.executor), harness=HarnessConfig(
                           reasoner=args.reasoner, reasoner_error=args.reasoner_error, reasoner_skill=args.reasoner_skill,
                           base_url=args.base_url, model=args.model),
-                      rollout=RolloutConfig(seed=args.seed, local_processes=args.local_processes,
+                      rollout=RolloutConfig(seed=args.seed, local_processes=args.local_processes, max_batch=args.max_batch,
                                             evidence_frames=args.evidence_frames,
                                             evidence=getattr(args, "evidence", "frames")))
     return acfg, ecfg

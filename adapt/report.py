@@ -77,7 +77,7 @@ def draw_graph(rdir: Path) -> Path:
     return path
 
 
-_NOT_FLAGS = ("out", "resume", "jax_cache", "local_processes", "api_key_env", "world")
+_NOT_FLAGS = ("out", "resume", "jax_cache", "local_processes", "max_batch", "api_key_env", "world")
 
 
 def _flags(mine: dict, theirs: dict) -> str:

@@ -52,7 +52,9 @@ class Run:
         ``shadows`` ({name: the parent's path}) steps each named candidate's parent beside it on the
         candidate's observations, and records where their decisions first differ in each outcome's
         ``divergence`` (adahvla_jax.attribution). ``instances`` ({name: ids}) scores a candidate
-        on those instances of the split only (a race's stage)."""
+        on those instances of the split only (a race's stage). On the C engine a batch holds at most
+        ``RolloutConfig.max_batch`` rollouts (default: the world's ``max_batch``; every instance steps its
+        own model copy); a larger one runs as parts one after another."""
         from adahvla_jax.engine import Item, run_batch
         from adahvla_jax.evidence import EvidenceLog
         from adahvla_jax.heads import describe_executor
@@ -84,27 +86,33 @@ class Run:
         calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]
         level = getattr(cfg.rollout, "evidence", "frames")
-        evidence = EvidenceLog(dirs, items, level) if dirs and all(dirs) and level != "none" else None
+        logged = bool(dirs) and all(dirs) and level != "none"
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
         t0, timing = time.perf_counter(), {}
         from adahvla_jax.local_pool import run_split
         backends = [self.reasoner, *reasoners.values()]
-        split = local_shares(cfg, self.world, len(items), backends)
         from harness.reasoners.openai_compat import fatal_reasoner
-
+        size = ((cfg.rollout.max_batch or self.world.max_batch) if cfg.env.backend == "mujoco" else 0) or len(items) or 1
+        outcomes, split = [], 1
         with bar(len(items), label, "rollout", show_progress) as b:
-            def progress(R, n_active):  # after each boundary: rollouts ended so far; a dead reasoner stops the batch
-                b.to(len(items) - n_active, boundary=R)
-                fatal = fatal_reasoner(*backends)
-                if fatal is not None:
-                    raise fatal
-            if split > 1:
-                outcomes, split = run_split(split, self.world, items, self.suite, cfg.env, self.executor, revisions,
-                                     self.reasoner, cfg.rollout, dirs if evidence else None, progress, timing)
-            else:
-                outcomes = run_batch(items, self.suite, cfg.env, self.executor, revisions, self.reasoner,
-                                     cfg.rollout, evidence, progress, timing)
-            b.to(len(items))  # the last rollouts end in the batch's finish, after the last boundary
+            for start in range(0, len(items), size):  # one batch, or memory-bounded parts one after another
+                part, where = items[start:start + size], dirs[start:start + size]
+
+                def progress(R, n_active, before=start + len(part)):  # rollouts ended so far; a dead reasoner stops the batch
+                    b.to(before - n_active, boundary=R)
+                    fatal = fatal_reasoner(*backends)
+                    if fatal is not None:
+                        raise fatal
+                n, mine = local_shares(cfg, self.world, len(part), backends), {}
+                if n > 1:
+                    done, n = run_split(n, self.world, part, self.suite, cfg.env, self.executor, revisions, self.reasoner,
+                                        cfg.rollout, where if logged else None, progress, mine)
+                else:
+                    done = run_batch(part, self.suite, cfg.env, self.executor, revisions, self.reasoner, cfg.rollout,
+                                     EvidenceLog(where, part, level) if logged else None, progress, mine)
+                outcomes, split = outcomes + done, max(split, n)
+                timing.update({k: round(timing.get(k, 0.0) + v, 3) for k, v in mine.items()})
+                b.to(start + len(part))  # the last rollouts end in the batch's finish, after the last boundary
         wall = time.perf_counter() - t0
         sandbox = sandbox_info() if cfg.rollout.sandbox == "auto" else {"mode": cfg.rollout.sandbox}
         from adahvla_jax.provenance import provenance

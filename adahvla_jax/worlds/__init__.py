@@ -49,6 +49,9 @@ class World:
     agent_prompts: str = ""  # folder under adapt/prompts/ (or a path) of the adaptation agents' prompts ("": name)
     policy_io: str = ""  # "module:attr" of the executors.base.PolicyIO a v2 policy gets here ("": none)
     split_exact: bool = False  # C engine: rollouts come out the same in a batch split over processes
+    # C engine: at most this many rollouts in one batch (each instance steps its own model copy, in
+    # memory for the whole batch); 0: no limit
+    max_batch: int = 0
     default_reasoner: str = "perceiving"  # the reasoner a run gets when it names none (a key of reasoners)
     # proprioception / executor-feedback keys a harness receives here: which mechanism units can act
     # (harness.mechanisms NEEDS); None: not declared, every unit is offered

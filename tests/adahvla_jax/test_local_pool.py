@@ -95,3 +95,16 @@ def test_a_local_process_ignores_ctrl_c_and_leaves_with_the_process_that_started
     while not gone() and time.monotonic() < deadline:
         time.sleep(0.2)
     assert gone(), "the local process outlived the run that started it"
+
+
+def test_a_batch_run_as_parts_equals_one_batch(tmp_path):
+    """RolloutConfig.max_batch: a batch over the limit runs as parts one after another, with the
+    results, evidence and progress of one batch."""
+    whole = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1)), tmp_path / "whole",
+                     show_progress=False)
+    parts = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1, max_batch=3)), tmp_path / "parts",
+                     show_progress=False)
+    assert whole["n_rollouts"] > 3 and parts["per_instance"] == whole["per_instance"]
+    a = sorted(p.name for p in (tmp_path / "whole" / "evidence").iterdir())
+    assert a and a == sorted(p.name for p in (tmp_path / "parts" / "evidence").iterdir())
+    assert parts["timing"]["segments"] > 0

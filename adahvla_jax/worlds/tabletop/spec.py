@@ -50,6 +50,7 @@ WORLD = World(
                "openai": f"{__name__}:openai"},
     default_reasoner="perceiving",
     camera=(64, 48),
+    max_batch=256,  # a Panda scene's model is 40 MB (meshes, their BVH, textures): 256 copies, 11 GB
     metrics=(("SR (%)", "success_rate", True), ("GC (%)", "goal_condition", True),
              ("stages (%)", "stage_fraction", True), ("declared (%)", "declared_complete", True),
              ("EE path (m)", "path_length", False)),
