@@ -137,7 +137,7 @@ def add_processes_option(ap) -> None:
                          "(navigation), else one; the table top's differ in the last digits when split)")
     ap.add_argument("--max-batch", type=int, default=0, metavar="N",
                     help="C engine: at most N rollouts in one batch, more run as parts one after another (each "
-                         "instance steps its own copy of the scene's model: a table-top copy is 40 MB); default "
+                         "instance steps its own copy of the scene's model: a table-top copy is about 40 MB); default "
                          "0: the world's limit (table top 256, navigation none)")
 
 

@@ -103,15 +103,15 @@ class Run:
                     fatal = fatal_reasoner(*backends)
                     if fatal is not None:
                         raise fatal
-                n, mine = local_shares(cfg, self.world, len(part), backends), {}
+                n, spent = local_shares(cfg, self.world, len(part), backends), {}
                 if n > 1:
                     done, n = run_split(n, self.world, part, self.suite, cfg.env, self.executor, revisions, self.reasoner,
-                                        cfg.rollout, where if logged else None, progress, mine)
+                                        cfg.rollout, where if logged else None, progress, spent)
                 else:
                     done = run_batch(part, self.suite, cfg.env, self.executor, revisions, self.reasoner, cfg.rollout,
-                                     EvidenceLog(where, part, level) if logged else None, progress, mine)
+                                     EvidenceLog(where, part, level) if logged else None, progress, spent)
                 outcomes, split = outcomes + done, max(split, n)
-                timing.update({k: round(timing.get(k, 0.0) + v, 3) for k, v in mine.items()})
+                timing.update({k: round(timing.get(k, 0.0) + v, 3) for k, v in spent.items()})
                 b.to(start + len(part))  # the last rollouts end in the batch's finish, after the last boundary
         wall = time.perf_counter() - t0
         sandbox = sandbox_info() if cfg.rollout.sandbox == "auto" else {"mode": cfg.rollout.sandbox}

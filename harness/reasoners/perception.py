@@ -53,15 +53,14 @@ def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> 
     ray distances within the camera's range.)"""
     seg = np.asarray(seg)
     depth = np.asarray(depth, np.float32)
-    H, W = seg.shape
+    W = seg.shape[1]
     edge, cut = _outline(seg, depth, occluders)
-    flat = seg.ravel()
+    flat, flat_depth = seg.ravel(), depth.ravel()
     px = np.flatnonzero(flat >= min_code)
     if not len(px):
         return {}
-    order = np.lexsort((depth.ravel()[px], flat[px]))  # by code, then by depth within a code
-    px = px[order]
-    code, d = flat[px], depth.ravel()[px]
+    px = px[np.lexsort((flat_depth[px], flat[px]))]  # by code, then by depth within a code
+    code, d = flat[px], flat_depth[px]
     starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
     n = np.diff(np.r_[starts, len(px)])
     rows, cols = px // W, px % W
