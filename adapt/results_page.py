@@ -80,8 +80,9 @@ def compact(src: Path, dst: Path) -> None:
 
 
 def _scrub(doc, run: Path):
-    """(``run``: the run folder, resolved.) Every absolute path in a run file made machine-free: relative to the run folder inside it,
-    relative to the checkout inside one, else its last part (the models' unpacked copy, say)."""
+    """Every absolute path in a run file made machine-free: relative to the run folder (``run``,
+    resolved) inside it, relative to the checkout inside one, else its last part (the models'
+    unpacked copy, say)."""
     if isinstance(doc, dict):
         return {k: _scrub(v, run) for k, v in doc.items()}
     if isinstance(doc, list):

@@ -46,10 +46,8 @@ def _run(cmd: list[str], env: dict) -> tuple[float, int, str, float]:
 
 
 def _busy(wall: float, cpu: float) -> dict:
-    """How much of the host the command kept busy: CPU seconds over wall seconds, and per core."""
-    cores = os.cpu_count() or 1
-    return {"cpu_s": round(cpu, 1), "cores_busy": round(cpu / max(wall, 1e-9), 2),
-            "share_of_cores": round(cpu / max(wall, 1e-9) / cores, 2)}
+    """How much of the host the command kept busy: its CPU seconds, and those over its wall seconds."""
+    return {"cpu_s": round(cpu, 1), "cores_busy": round(cpu / max(wall, 1e-9), 2)}
 
 
 def evaluate_rows(tmp: Path, backend: str, repeats: int, env: dict) -> list[dict]:

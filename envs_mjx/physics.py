@@ -153,8 +153,9 @@ class CPhysics:
         self._geomgroup = np.array(camera.geomgroup, np.uint8)
 
     def close(self):
-        for pool in {id(p): p for p in (self._rollout, self._inline)}.values():
-            pool.close()
+        self._inline.close()
+        if self._rollout is not self._inline:
+            self._rollout.close()
         if getattr(self, "_threads", None) is not None:
             self._threads.shutdown()
 

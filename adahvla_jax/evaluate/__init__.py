@@ -92,7 +92,8 @@ class Run:
         from adahvla_jax.local_pool import run_split
         backends = [self.reasoner, *reasoners.values()]
         from harness.reasoners.openai_compat import fatal_reasoner
-        size = ((cfg.rollout.max_batch or self.world.max_batch) if cfg.env.backend == "mujoco" else 0) or len(items) or 1
+        limit = (cfg.rollout.max_batch or self.world.max_batch) if cfg.env.backend == "mujoco" else 0
+        size = limit or max(len(items), 1)
         outcomes, split = [], 1
         with bar(len(items), label, "rollout", show_progress) as b:
             for start in range(0, len(items), size):  # one batch, or memory-bounded parts one after another

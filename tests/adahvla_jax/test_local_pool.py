@@ -99,7 +99,7 @@ def test_a_local_process_ignores_ctrl_c_and_leaves_with_the_process_that_started
 
 def test_a_batch_run_as_parts_equals_one_batch(tmp_path):
     """RolloutConfig.max_batch: a batch over the limit runs as parts one after another, with the
-    results, evidence and progress of one batch."""
+    results and evidence of one batch and the time of all its parts."""
     whole = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1)), tmp_path / "whole",
                      show_progress=False)
     parts = evaluate(replace(FAKE, rollout=replace(FAKE.rollout, local_processes=1, max_batch=3)), tmp_path / "parts",
