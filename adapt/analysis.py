@@ -75,6 +75,9 @@ FAMILIES_OF = {
                     ("context", "where the target went out of view was not shown to the reasoner")),
     "stage_undone": (("completion", "an earlier stage was undone and the completion check did not notice"),
                      ("recovery", "nothing went back to the undone stage")),
+    "rolled_back": (("completion", "the completion check sent the plan back to goals it had confirmed, and the "
+                                   "episode ran out of time doing them again"),
+                    ("progress", "goals were confirmed and later found undone: the confirmations did not hold")),
     "no_progress": (("progress", "the episode ran out of time without a specific pattern"),
                     ("recovery", "nothing corrected the run")),
 }
@@ -116,7 +119,10 @@ def failure_signatures(doc: dict) -> list[tuple[str, list]]:
     vla_stop = [bool(r.get("vla_actions")) and r["vla_actions"][-1] == "stop" for r in recs]
     add("disagreement", [v and h for v, h in zip(vla_stop, hold)], need=4)
     add("lost_target", [r["handoff"].get("mode") == "recover" and h for r, h in zip(recs, hold)])
+    back = [r["R"] for r in recs if r["handoff"].get("progress") == "rollback"]
     m = out["metrics"]
+    if len(back) >= 2 and not m.get("declared_complete"):  # sent back again and again, and out of time
+        found.append(("rolled_back", back[-5:]))
     if m.get("declared_complete"):
         holds = m.get("stage_holds")
         sig = "stage_undone" if holds and m.get("stage_reached") and all(m["stage_reached"]) else "premature_stop"

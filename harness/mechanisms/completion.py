@@ -49,6 +49,28 @@ class AgreeBeforeStop(_Unit):
         return self.log(h, stop=False, query=q, progress="hold")
 
 
+class KeepConfirmedWhenUnseen(_Unit):
+    """The completion check found an earlier goal undone and the base harness rolled the plan back
+    to it: the rollback stands only if the reasoner sees that goal's target now. A goal confirmed
+    before whose target is out of view (behind the arm, put away) is no evidence that it came
+    undone, so the task is declared complete instead of done again."""
+
+    NAME, FAMILY, PLAN = "completion.keep_confirmed_when_unseen", "completion", True
+    PARAMS = {}
+
+    def after(self, mem, b, h):
+        if not self.ready(b) or h.progress != "rollback":
+            return h
+        plan = b.plan()
+        try:
+            reply = b.reasoner.ask("goal_status", goal=plan.goals[plan.index], frames=[b.R])
+        except _ReasonerError:
+            return h
+        if reply.get("visible") or reply.get("reached"):
+            return h
+        return self.log(h, stop=True, query="", progress="complete")
+
+
 class StopWhenVlaStops(_Unit):
     """On the last goal, declare the task done as soon as the VLA stops, without the reasoner:
     trusts the VLA completely (cheap; premature wherever the VLA stops short)."""

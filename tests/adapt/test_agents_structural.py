@@ -69,6 +69,13 @@ def test_failure_patterns_come_from_what_the_logs_show():
     assert "stall" not in moving and "disagreement" not in moving
     assert failure_signatures(_doc(success=True)) == []
     assert [s for s, _ in failure_signatures(_doc(n=3, declared=True))] == ["premature_stop"]
+    assert "rolled_back" not in sigs
+    doc = _doc()
+    for k in (5, 9):  # sent back to an earlier goal twice, then out of time
+        doc["records"][k]["handoff"]["progress"] = "rollback"
+    assert dict(failure_signatures(doc))["rolled_back"] == [5, 9]
+    doc["outcome"]["metrics"]["declared_complete"] = True  # declared in the end: another pattern
+    assert "rolled_back" not in dict(failure_signatures(doc))
 
 
 def test_the_analysis_maps_patterns_to_families_never_to_an_edit():

@@ -187,3 +187,24 @@ def test_units_for_one_world_stay_inert_without_what_they_read():
 def test_the_core_is_the_block_a_revision_carries():
     src = _composed(["task_plan.look_ahead"])
     assert core_source() in src and inspect.getsource(UNITS["task_plan.look_ahead"]) in src
+
+
+def _arm_obs(k):
+    frame = Frame(k, float(k), np.zeros((4, 4, 3), np.uint8), np.ones((8, 8), np.float32), np.zeros((8, 8), np.int16))
+    return Observation(k, float(k), frame, {"stopped": False, "failed": False, "skill": "x", "holding": False},
+                       {"ee": [0.4, 0.0, 0.1], "gripper": 0.04})
+
+
+@pytest.mark.parametrize("visible", [False, True])
+def test_keep_confirmed_when_unseen_undoes_a_rollback_only_to_a_goal_out_of_view(visible):
+    # goal 0 confirmed at R_0, goal 1 at R_1; the completion check then finds goal 0 undone and rolls back
+    base = _run((REVISIONS / "initial_arm.py").read_text(), Scripted([True, True, False, False], visible), 2, obs=_arm_obs)
+    assert base[1].progress == "rollback" and base[1].goal_index == 0 and not base[1].stop
+    src = _composed(["completion.keep_confirmed_when_unseen"], "initial_arm.py")
+    hs = _run(src, Scripted([True, True, False, False], visible), 2, obs=_arm_obs)
+    tagged = "completion.keep_confirmed_when_unseen" in hs[1].mechanisms
+    if visible:  # the reasoner sees the goal's target and still finds it undone: the rollback stands
+        assert not tagged and hs[1].progress == "rollback" and not hs[1].stop
+    else:  # out of view: what was confirmed stands, and the task is declared complete
+        assert tagged and hs[1].stop and hs[1].progress == "complete"
+    assert (hs[0].query, hs[0].progress, hs[0].goal_index) == (base[0].query, base[0].progress, base[0].goal_index)
