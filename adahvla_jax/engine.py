@@ -352,9 +352,10 @@ def padding(backend: str, B: int) -> int:
     depend on the batch size: elementwise loops run in vector tiles (16 float32 wide here) with a
     scalar tail, and a matmul picks its blocking from the row count; an instance on another code
     path comes out a few ULPs apart, and a long rollout amplifies that into another outcome. At
-    multiples of 64, the shipped executors (procedural and the tiny VLA head) give every instance
-    bit for bit the same rollout at any batch size (checked at 64 to 256 on the CI CPU), so a
-    rollout does not depend on what else shares its batch. The padding costs only executor
+    multiples of 64, the shipped navigation executors give every instance bit for bit the same
+    rollout at any batch size (checked at 64 to 320), so a rollout does not depend on what else
+    shares its batch; the table top's executor and IK differ above 128 rows even at multiples of
+    64, so its segment calls them on 64 rows at a time (adahvla_jax.worlds.tabletop.segment.CHUNK). The padding costs only executor
     arithmetic (about 7 % of the Go2 engine's speed at B=16): the C engine never steps it.
 
     On an accelerator the MJX batch is rounded up to a power of two (at least 16) instead: every

@@ -155,29 +155,49 @@ class CArmSegment:
         self.looks = V.looks(env, self._rends)
 
     def init(self, seed):
-        return c_init(self.env, self.executor, seed)
+        state, es, frame = c_init(self.env, self.executor, seed)
+        return state, [_rows(es, s) for s in _chunks(self.env.batch)], frame  # the executor's state, by chunk
 
     def run(self, carry, query, ctx, active):
         ctx = live_context(ctx, active)  # the executor infers for running instances only
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
+        chunks = _chunks(env.batch)
         skills, poses, fault = [], [], np.zeros(env.batch, bool)
         for k in range(TICKS):
             images = V.render_c(self._rends, self._render, self.looks, phys, state, active)
             for j in range(C.TICK_STEPS):
-                es, u, f = self._control(es, seg, depth, phys.qpos(state), phys.qvel(state), query,
-                                         first_tick_only(ctx, k * C.TICK_STEPS + j), np.bool_(j == 0), self.params,
-                                         images)
-                fault |= np.asarray(f)
-                state = phys.step(state, np.asarray(u), env.nsub, active)
+                qpos, qvel, step_ctx = phys.qpos(state), phys.qvel(state), first_tick_only(ctx, k * C.TICK_STEPS + j)
+                out = [self._control(es[c], seg[s], depth[s], qpos[s], qvel[s], _rows(query, s), _rows(step_ctx, s),
+                                     np.bool_(j == 0), self.params, _rows(images, s)) for c, s in enumerate(chunks)]
+                es = [o[0] for o in out]
+                fault |= np.concatenate([np.asarray(o[2]) for o in out])
+                state = phys.step(state, np.concatenate([np.asarray(o[1]) for o in out]), env.nsub, active)
             seg, depth, gid = env.frames_host(state, active)
-            skills.append(np.asarray(running_skill(es)))
-            poses.append(np.asarray(self._ee(phys.qpos(state))))
+            skills.append(np.concatenate([np.asarray(running_skill(e)) for e in es]))
+            qpos = phys.qpos(state)
+            poses.append(np.concatenate([np.asarray(self._ee(qpos[s])) for s in chunks]))
         qpos = np.array(phys.qpos(state))
         finite = np.isfinite(state).all(axis=1) & sane(phys.qpos(state), phys.qvel(state)) & ~fault
-        stopped, failed = (np.asarray(x) for x in jax.device_get((es.stopped, es.failed)))
+        stopped, failed = (np.concatenate([np.asarray(getattr(e, f)) for e in es]) for f in ("stopped", "failed"))
         return (state, es, (seg, depth, gid)), ArmBoundary(np.stack(skills), np.stack(poses), seg, depth, gid,
                                                            qpos, stopped, failed, finite, fault)
+
+
+# Rows per executor call on the C engine. XLA's CPU kernels for the executor and the IK pick their
+# tiling from the row count: the same instance came out otherwise in a batch of 256 than in one of
+# 64 (5 of 64 table-top rollouts, one success flipped), so that a rollout's outcome depended on
+# what shared its batch. Called in chunks of CHUNK rows, every row is computed by the same program.
+CHUNK = 64
+
+
+def _chunks(batch: int) -> list:
+    return [slice(a, min(a + CHUNK, batch)) for a in range(0, batch, CHUNK)]
+
+
+def _rows(tree, s):
+    """Rows s of every array in a pytree (None stays None)."""
+    return None if tree is None else jax.tree_util.tree_map(lambda x: x[s], tree)
 
 
 def make_arm_segment(env, executor, ik):
