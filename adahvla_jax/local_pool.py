@@ -5,13 +5,14 @@ call, the per-step Python around the engine and the harness round trips run on o
 large batch is split into shares, one per process: the calling process rolls out the first share,
 spawned worker processes (started once, reused by every later batch) the others, each with its
 own harness workers and one engine thread per core it stands for. Each share is padded to a
-multiple of 64 (engine.padding) and the outcomes come back in the items' order. On navigation the
-results are those of one process, instance by instance (checked on the navila-lh test split, and
-on the fake world by tests/adahvla_jax/test_local_pool.py); on the table top 8 of 120 test
-rollouts came out a few ULPs apart (the same successes). So by default (``--local-processes 0``)
-only a world that declares ``split_exact`` (navigation) is split; ``--local-processes N`` forces it.
-Where the table top's differences come from is not settled; a candidate is the C engine's solver
-warm start, which an MjData carries from one instance to the next it steps.
+multiple of 64 (engine.padding) and the outcomes come back in the items' order. The results are
+those of one process, instance by instance: on navigation (the navila-lh test split; the fake
+world in tests/adahvla_jax/test_local_pool.py) and on the table top since its executor runs on 64
+rows at a time (256 arena-lh-l1 and 256 arena-lh-l2 adaptation rollouts; before, its outcomes
+depended on the row count of the executor's program, and splitting changed that). By default
+(``--local-processes 0``) only a world that declares ``split_exact`` (navigation) is split;
+``--local-processes N`` forces it. The table top does not declare it: its physics already threads,
+and 128 of its rollouts took 46 s split against 43 s in one process.
 
 Not split: MJX batches (one device program), batches under two shares of MIN_SHARE items, and
 batches whose reasoner logs LLM calls (a remote endpoint's client stays in one process).
