@@ -7,7 +7,8 @@ arm's joint positions and emits a 7-D action, ``executors.arm.ArmIK`` turns it i
 targets, and physics holds them for ``nsub`` steps.
 
 - ``mjx``: the whole segment is one jitted ``lax.scan`` (ticks) of ``lax.scan`` (control steps).
-- ``mujoco``: one jitted executor + IK call per control step around the C engine's threads.
+- ``mujoco``: jitted executor + IK calls per control step, on 64 rows each (``CHUNK``), around the
+  C engine's threads.
 
 Programs are cached like the navigation segment's (adahvla_jax.worlds.navigation.segment): another batch of
 instances or another harness revision never recompiles.
