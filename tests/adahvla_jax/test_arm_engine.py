@@ -101,3 +101,44 @@ def test_a_rollout_does_not_depend_on_its_batch(executor):
                                           {}, show_progress=False)["a"]
     strip = lambda o: (o["instance_id"], o["repeat"], o["status"], o["decisions"], o["metrics"])  # noqa: E731
     assert [strip(o) for o in alone["per_instance"]] == [strip(o) for o in beside["per_instance"]]
+
+
+def test_the_c_engine_calls_the_executor_on_chunks_and_an_instance_does_not_depend_on_its_batch(monkeypatch):
+    """XLA's kernels pick their tiling from the row count, so the segment calls the executor + IK on
+    CHUNK rows at a time: with CHUNK = 1 no call sees more than one row, and each instance of a
+    batch of two rolls out bit for bit as it does alone."""
+    import jax
+    import numpy as np
+
+    from envs_mjx.panda import suite
+    from envs_mjx.panda.batch import BatchConfig, PandaBatch
+    from executors.arena_procedural import ArenaProcedural
+    from executors.arm import ArmIK
+    from executors.base import Context
+
+    monkeypatch.setattr(arm_segment, "CHUNK", 1)
+    insts = suite.load("arena-lh-l2")["instances"][:2]
+    ex = ArenaProcedural(level="high")
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+
+    def roll(idx):
+        env = PandaBatch(BatchConfig(width=32, height=24), [insts[i] for i in idx])
+        seg = arm_segment.make_arm_segment(env, ex, ArmIK())
+        rows, control = [], seg._control
+        seg._control = lambda es, seg_, *a: rows.append(len(seg_)) or control(es, seg_, *a)
+        q = {k: np.stack([ex.encode(insts[i]["instruction"])[k] for i in idx]) for k in ex.encode("x")}
+        carry = seg.init(keys[np.array(idx)])
+        n = len(idx)
+        for r in range(2):
+            carry, bd = seg.run(carry, q, Context(np.full(n, r == 0), np.full(n, r == 0), np.full(n, 4, np.int32)),
+                                np.ones(n, bool))
+        env.close()
+        return bd, rows
+    both, rows = roll([0, 1])
+    assert rows and set(rows) == {1}
+    for b in (0, 1):
+        alone, _ = roll([b])
+        for got, want in ((both.skills[:, b], alone.skills[:, 0]), (both.poses[:, b], alone.poses[:, 0]),
+                          (both.qpos[b], alone.qpos[0]), (both.depth[b], alone.depth[0]),
+                          (both.stopped[b], alone.stopped[0]), (both.failed[b], alone.failed[0])):
+            np.testing.assert_array_equal(got, want)
