@@ -355,8 +355,9 @@ def padding(backend: str, B: int) -> int:
     multiples of 64, the shipped navigation executors give every instance bit for bit the same
     rollout at any batch size (checked at 64 to 320), so a rollout does not depend on what else
     shares its batch; the table top's executor and IK differ above 128 rows even at multiples of
-    64, so its segment calls them on 64 rows at a time (adahvla_jax.worlds.tabletop.segment.CHUNK). The padding costs only executor
-    arithmetic (about 7 % of the Go2 engine's speed at B=16): the C engine never steps it.
+    64, so its segment calls them on 64 rows at a time (adahvla_jax.worlds.tabletop.segment.CHUNK).
+    The padding costs only executor arithmetic (about 7 % of the Go2 engine's speed at B=16): the
+    C engine never steps it.
 
     On an accelerator the MJX batch is rounded up to a power of two (at least 16) instead: every
     batch size is a program of its own (10-30 s to compile), and adaptation scores batches of

@@ -164,12 +164,13 @@ class CArmSegment:
         env, phys = self.env, self.env.physics
         state, es, (seg, depth, gid) = carry
         chunks = _chunks(env.batch)
+        queries = [_rows(query, s) for s in chunks]  # the segment's queries, by chunk
         skills, poses, fault = [], [], np.zeros(env.batch, bool)
         for k in range(TICKS):
             images = V.render_c(self._rends, self._render, self.looks, phys, state, active)
             for j in range(C.TICK_STEPS):
                 qpos, qvel, step_ctx = phys.qpos(state), phys.qvel(state), first_tick_only(ctx, k * C.TICK_STEPS + j)
-                out = [self._control(es[c], seg[s], depth[s], qpos[s], qvel[s], _rows(query, s), _rows(step_ctx, s),
+                out = [self._control(es[c], seg[s], depth[s], qpos[s], qvel[s], queries[c], _rows(step_ctx, s),
                                      np.bool_(j == 0), self.params, _rows(images, s)) for c, s in enumerate(chunks)]
                 es = [o[0] for o in out]
                 fault |= np.concatenate([np.asarray(o[2]) for o in out])
