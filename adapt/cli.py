@@ -34,7 +34,9 @@ def build_parser():
     ap.add_argument("--resume", type=Path, default=None, help="continue the run in this folder exactly")
     ap.add_argument("--restarts", type=positive_int, default=1, help="independent adaptation runs (paper: 3)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--budget", type=positive_int, default=16, help="candidates per restart, initial included")
+    ap.add_argument("--budget", type=positive_int, default=16,
+                    help="candidates per restart, initial included; a child that never acted is not counted "
+                         "(at most budget - 1 go free)")
     ap.add_argument("--width", type=positive_int, default=2, help="W: active leaves")
     ap.add_argument("--depth", type=positive_int, default=4, help="D: lineage depth")
     ap.add_argument("--repeats", type=positive_int, default=1,

@@ -34,7 +34,7 @@ from adapt.timing import PhaseTimer
 
 @dataclass(frozen=True)
 class AdaptConfig:
-    budget: int = 16  # candidates 0..15, candidate 0 the initial harness
+    budget: int = 16  # candidates 0..15, candidate 0 the initial harness; a child that never acted is not counted
     width: int = 2  # W: active leaves
     depth: int = 4  # D: lineage depth within the task focus
     repeats: int = 3  # adaptation draws per instance
@@ -104,8 +104,18 @@ class Restart:
     def run(self) -> dict:
         return run_restarts([self], self.log)[0]
 
+    def spent(self) -> int:
+        """Candidates that count against the budget: all but the children that never acted. A child
+        whose shadow parent decided exactly as it did at every boundary of every rollout it had
+        (u = 0 throughout, adapt.assess) rolled out as its parent on each of them: it tested
+        nothing, as an edit that gives an existing candidate's program again tests nothing (which
+        costs no rollout at all). At most budget - 1 such children go free, so a restart holds at
+        most 2 x budget - 1 candidates."""
+        inert = sum(1 for n in self.graph.nodes if never_acted(n))
+        return len(self.graph.nodes) - min(inert, self.acfg.budget - 1)
+
     def wants_more(self) -> bool:
-        return not self.graph.data["done"] and len(self.graph.nodes) < self.acfg.budget
+        return not self.graph.data["done"] and self.spent() < self.acfg.budget
 
     def finish(self) -> dict:
         g = self.graph
@@ -196,7 +206,7 @@ class Restart:
         proposed = False
         known = {_shape(self.source_path(n).read_text()): n["index"] for n in g.nodes}
         for parent in [p for p in self._parents() for _ in range(self.acfg.children_per_leaf)]:
-            if len(g.nodes) >= self.acfg.budget or parent.get("exhausted"):
+            if self.spent() >= self.acfg.budget or parent.get("exhausted"):
                 continue
             analysis = self.agents.analyse(self.adapt_dir(parent) / "evidence", g.tried(parent), self.memory)
             got = self._revise(parent, analysis, known)
@@ -238,6 +248,12 @@ class Restart:
             parent.setdefault("duplicates", []).append(proposal["revision"])
             analysis["tried"] = sorted(set(analysis["tried"]) | {proposal["revision"]})
         return None
+
+
+def never_acted(node: dict) -> bool:
+    """An assessed child that never acted: no rollout of it diverged from its shadow parent."""
+    a = node.get("assessment") or {}
+    return node.get("parent") is not None and a.get("n", 0) > 0 and a.get("n_triggered") == 0
 
 
 def _shape(source: str) -> str:

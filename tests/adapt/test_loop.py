@@ -288,3 +288,43 @@ def test_an_edit_that_gives_an_existing_candidate_again_costs_no_rollout(tmp_pat
     assert proposal["revision"] == real.name and not error and _shape(child) != _shape(src)
     assert r.graph.nodes[0]["duplicates"] == ["comment only"]
     assert "comment only" in r.graph.tried(r.graph.nodes[0])
+
+
+class _NoOps(RankedAgents):
+    """Proposes ``inert`` children that never change a decision (an unused function each: a new
+    program every time), then the space's first untried value edit."""
+
+    def __init__(self, acfg, reasoner, inert: int):
+        super().__init__(acfg, reasoner)
+        self.inert, self.k = inert, 0
+
+    def revise(self, source, analysis, parent):
+        line = next(ln for ln in source.splitlines(keepends=True) if ln.startswith("def step("))
+        self.k += 1
+        if self.k <= self.inert:
+            edits = [[line, f"def _unused_{self.k}():\n    return {self.k}\n\n\n" + line]]
+            name = f"unused {self.k}"
+        else:
+            e = next(e for e in space(source) if e.changes and e.name not in analysis["tried"])
+            edits, name = [list(x) for x in e.edits], e.name
+        return {"revision": name, "edits": edits,
+                "hypothesis": {"signature": "", "hypothesis": "scripted", "mechanism": "progress"}}
+
+
+@pytest.mark.parametrize("inert, nodes", [(1, 3), (5, 3)])
+def test_a_child_that_never_acted_does_not_count_against_the_budget(tmp_path, inert, nodes):
+    """A child whose shadow parent decided as it did on every rollout tested nothing: the budget
+    (2: the initial and one child) still gets a child that acts; at most budget - 1 go free."""
+    from adapt.loop import never_acted
+    acfg, ecfg = _cfgs(budget=2)
+    acfg = replace(acfg, children_per_leaf=1, width=1)
+    r = Restart(tmp_path / "r0", acfg, ecfg, get_world("fake").harnesses["initial"],
+                _NoOps(acfg, make_reasoner(ecfg), inert), AdaptationMemory(tmp_path / "mem"), log=lambda *_: None)
+    r.run()
+    g = r.graph.nodes
+    assert len(g) == nodes and never_acted(g[1]) and g[1]["assessment"]["n"] > 0
+    assert r.spent() == 2
+    if inert == 1:
+        assert not g[2]["revision"].startswith("unused") and g[2]["assessment"]["n_triggered"] > 0
+    else:
+        assert all(never_acted(n) for n in g[1:])  # only budget - 1 free: the restart ends
