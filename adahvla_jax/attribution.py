@@ -62,18 +62,24 @@ def hypothesis_families(hypothesis: dict | None) -> set:
 
 
 class Shadows:
-    """The shadow parents of a batch's shadowed items (``Item.shadow``: the parent's digest)."""
+    """The shadow parents of a batch's shadowed items (``Item.shadow``: the parent's digest).
+    ``bases`` ({child row: its base's call key}, adahvla_jax.follow): a child dormant on its
+    parent's own rollout in the batch has that rollout's calls as its shadow's; the others get a
+    shadow stepped for them (call key: the child's + SHADOW)."""
 
-    def __init__(self, items):
+    def __init__(self, items, bases: dict | None = None):
+        bases = bases or {}
         self.parent = {b: it.shadow for b, it in enumerate(items) if getattr(it, "shadow", None)}
-        self.keys = {b: items[b].key + SHADOW for b in self.parent}
+        self.child = {b: items[b].key for b in self.parent}
+        self.keys = {b: bases.get(b, items[b].key + SHADOW) for b in self.parent}
+        self.own = {b: self.keys[b] for b in self.parent if b not in bases}  # shadows stepped here
         self.state: dict = {}
         self.live = set()
         self.divergence: dict = {}  # b -> the first divergence (or the shadow's own failure)
 
     def resets(self, tasks: dict) -> list:
-        """Reset calls for the shadows ({b: Task} of the children)."""
-        return [(self.keys[b], self.parent[b], tasks[b]) for b in self.parent]
+        """Reset calls for the shadows stepped here ({b: Task} of the children)."""
+        return [(key, self.parent[b], tasks[b]) for b, key in self.own.items()]
 
     def on_reset(self, results: dict) -> None:
         for b, key in self.keys.items():
@@ -84,8 +90,9 @@ class Shadows:
                 self.divergence[b] = {"R": 0, "shadow_failed": f"the parent's reset failed: {r.error}"}
 
     def steps(self, observations: dict) -> list:
-        """Step calls for the live shadows of live children ({b: the child's observation})."""
-        return [(self.keys[b], self.parent[b], self.state[b], obs) for b, obs in observations.items() if b in self.live]
+        """Step calls for the live shadows stepped here ({b: the child's observation})."""
+        return [(self.own[b], self.parent[b], self.state[b], obs) for b, obs in observations.items()
+                if b in self.live and b in self.own]
 
     def compare(self, b: int, R: int, child: dict, results: dict, asks: dict) -> None:
         """The child's asks and handoff at R against its shadow's (``asks``: call key -> [(kind,
@@ -99,7 +106,7 @@ class Shadows:
             return
         self.state[b] = r.state
         parent = r.handoff
-        mine, theirs = asks.get(self.keys[b][:-len(SHADOW)], []), asks.get(self.keys[b], [])
+        mine, theirs = asks.get(self.child[b], []), asks.get(self.keys[b], [])
         diff = {k: [parent[k], child[k]] for k in WORLD_FIELDS if parent[k] != child[k]}
         if diff or mine != theirs:
             diff.update({k: [parent[k], child[k]] for k in REPORTED_FIELDS if parent[k] != child[k]})

@@ -68,6 +68,10 @@ class RolloutConfig:
     # 320x240); "" = rendered where JAX has an accelerator, raycast on a CPU (engine.default_evidence_frames)
     evidence_frames: str = ""
     evidence: str = "frames"  # how much evidence is written: none | decisions | frames (adahvla_jax.evidence)
+    # C engine: a child scored in the batch of its parent's rollout on the same draw follows that
+    # rollout until it decides otherwise, then forks from its state (adahvla_jax.follow); the same
+    # outcomes, less physics. False: every child is rolled out in full beside its shadow
+    follow: bool = True
 
     def draws(self) -> list[tuple[int, int]]:
         """Every rollout's (seed, repeat) per instance, in batch order."""

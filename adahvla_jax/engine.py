@@ -21,6 +21,7 @@ import numpy as np
 
 from adahvla_jax.attribution import SHADOW, Shadows
 from adahvla_jax.evidence import EvidenceLog
+from adahvla_jax.follow import Followers, can_follow, fork_rows
 from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
 from envs_mjx.render.cameras import REASONER_SIZE
 from executors.base import Context
@@ -56,6 +57,7 @@ class Item:
     seed: int | None = None
     reasoner: Any = None
     shadow: str | None = None  # a parent revision's digest, stepped beside it (adahvla_jax.attribution)
+    base: str | None = None  # the key of this batch's rollout of that parent on the same draw: followed (adahvla_jax.follow)
 
 
 @dataclass
@@ -73,6 +75,7 @@ class Outcome:
     metrics: dict = field(default_factory=dict)
     reasoner_unavailable: int = 0  # asks the reasoner could not answer (ReasonerError from the backend)
     divergence: dict | None = None  # with a shadow parent: where the decisions first differed (attribution)
+    followed: int = 0  # boundaries it followed its parent's rollout, not stepped itself (adahvla_jax.follow)
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -169,18 +172,20 @@ class Batch:
         truth = [self.world.truth(b) if is_privileged(backends[b]) else None for b in range(B)]
         rendered = getattr(self.world, "rendered", None)  # a world without a renderer keeps its ray-cast
         render = rendered.render if rendered is not None else None
-        self.shadows = Shadows(items)  # shadow parents ask about the same frames at the same draw
-        self.serve = Reasoners(backends, self.frames, truth, [draw_key(it) for it in items],
-                               {**{it.key: b for b, it in enumerate(items)},
-                                **{k: b for b, k in self.shadows.keys.items()}}, render)
-        self.serve.record = {k for b, s in self.shadows.keys.items() for k in (s, items[b].key)}
         # evidence frames: the boundary view (the ray-cast), or lit RGB at the reasoner's size
         kind = config.evidence_frames or default_evidence_frames()
         self.evidence_render = render if evidence is not None and kind == "rendered" else None
         if rendered is not None:  # boundary states are kept only where something will be drawn from them
             rendered.wanted = self.evidence_render is not None or any(wants_rendered_frames(b) for b in backends)
+        self.follow = Followers(items, getattr(config, "follow", True) and can_follow(self.world, env_config, rendered))
+        self.shadows = Shadows(items, {c: items[p].key for c, p in self.follow.base.items()})
+        self.serve = Reasoners(backends, self.frames, truth, [draw_key(it) for it in items],
+                               {**{it.key: b for b, it in enumerate(items)},
+                                **{k: b for b, k in self.shadows.own.items()}}, render)
+        self.serve.record = {k for b, s in self.shadows.keys.items() for k in (s, items[b].key)}
         n = B + len(self.pads)
         self.active = np.arange(n) < B
+        self.active[list(self.follow.base)] = False  # dormant: stepped only once they wake
         self.declared = np.zeros(B, bool)
         self.prev_query: list[str | None] = [None] * B
         self.state: dict = {}
@@ -230,6 +235,9 @@ class Batch:
                 self.state[it.key] = r.state
             else:
                 self.fail(b, "failed", f"harness reset failed: {r.error}")
+        self.follow.drop([c for c in self.follow.base if self.outcomes[c].status != "running"])
+        for _, c in self.follow.ended(self.active):  # its base could not start: it runs on its own
+            self.active[c] = True
 
     def decide(self, R: int) -> bool:
         """Every live instance's Handoff at boundary R; False when no instance is left running."""
@@ -243,6 +251,11 @@ class Batch:
             it = self.items[b]
             observed[b] = self.world.observation(b, views[b])
             steps.append((it.key, it.digest, self.state[it.key], observed[b]))
+        following = dict(self.follow.base)  # dormant children: they see their base's boundary
+        for c, p in following.items():
+            self.frames[c][R] = views[p]
+            it = self.items[c]
+            steps.append((it.key, it.digest, self.state[it.key], observed[p]))
         steps += self.shadows.steps(observed)
         with self.clock("harness (workers, reasoner)"):
             results = self.pool.step(steps, self.serve) if steps else {}
@@ -253,6 +266,8 @@ class Batch:
         if self.evidence_render is not None:
             with self.clock("evidence"):
                 shown.update(zip(live, self.evidence_render([(b, R) for b in live], EVIDENCE_SIZE)))
+        shown.update({c: shown[p] for c, p in following.items()})
+        self.wake(self.follow.wakes(results, self.items))  # they decide otherwise now: from here on their own
         queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
         for b, it in enumerate(self.items):
             text = self.prev_query[b] or ""
@@ -277,6 +292,15 @@ class Batch:
                     refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
                     new_query[b] = text != self.prev_query[b]
                     self.prev_query[b] = text
+            elif b in self.follow.base:  # dormant: it decided as its base did
+                p, h = self.follow.base[b], results[it.key].handoff
+                self.state[it.key] = results[it.key].state
+                self.outcomes[b].decisions = self.outcomes[b].followed = R + 1
+                self.shadows.compare(b, R, h, results, asks)
+                if self.evidence is not None:
+                    with self.clock("evidence"):
+                        self.evidence.decision(b, R, t, self.world.pose_record(p), shown[b], h)
+                text = self.prev_query[b] = h["query"]
             queries.append(self.encode(text, it.digest))
         queries += [self.encode("")] * len(self.pads)
         query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
@@ -307,8 +331,29 @@ class Batch:
             self.outcomes[b].sim_seconds = t + dt
             if t + dt >= self.max_seconds - 1e-9:
                 self.fail(b, "timeout", f"time limit of {self.max_seconds:.0f} sim-seconds reached")
+        for c, p in self.follow.base.items():  # dormant: its base's segment was its own
+            if finite[p]:
+                self.outcomes[c].sim_seconds = self.outcomes[p].sim_seconds
+                if self.evidence is not None:
+                    with self.clock("evidence"):
+                        self.evidence.segment(c, R, *records[p])
+        for p, c in self.follow.ended(self.active):  # its base's rollout ended in the segment: so did its own
+            self.carry = fork_rows(self.world, self.carry, [(p, c)])
+            self.fail(c, self.outcomes[p].status, self.outcomes[p].reason)
+
+    def wake(self, pairs: list[tuple[int, int]]) -> None:
+        """(base, child) rows: the base's row copied into the child's, which runs from here on."""
+        if pairs:
+            with self.clock("segments"):
+                self.carry = fork_rows(self.world, self.carry, pairs)
+            self.active[[c for _, c in pairs]] = True
+
+    def running(self) -> int:
+        """Rollouts not yet ended: the live ones and the dormant children that follow them."""
+        return int(self.active.sum()) + len(self.follow.base)
 
     def finish(self) -> list[Outcome]:
+        self.wake(self.follow.release())  # their bases reached the decision limit: so do they
         for b in np.flatnonzero(self.active[:self.B]):
             self.fail(b, "timeout", f"decision limit of {self.max_decisions} reached")
         self.pool.close()
@@ -339,7 +384,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
                 break
             batch.advance(R)
             if progress is not None:
-                progress(R, int(batch.active.sum()))
+                progress(R, batch.running())
         return batch.finish()
     finally:
         batch.close()

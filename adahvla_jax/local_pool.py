@@ -133,6 +133,18 @@ def shutdown() -> None:
     _pool, _pool_size = None, 0
 
 
+def shares_of(items, n: int) -> list[list[int]]:
+    """The items' indices in n shares: interleaved (the shares' lengths alike), a child that follows
+    a base (adahvla_jax.follow) in its base's share."""
+    index = {it.key: k for k, it in enumerate(items)}
+    roots = [k for k, it in enumerate(items) if getattr(it, "base", None) not in index]
+    share = {r: j % n for j, r in enumerate(roots)}
+    parts: list[list[int]] = [[] for _ in range(n)]
+    for k, it in enumerate(items):
+        parts[share[index.get(getattr(it, "base", None), k)]].append(k)
+    return parts
+
+
 def run_split(n: int, world, items, suite, env_config, executor, revisions, reasoner, rollout,
               dirs, progress=None, timing: dict | None = None) -> tuple[list, int]:
     """``engine.run_batch`` over n processes (this one included): the outcomes in the items' order,
@@ -150,7 +162,7 @@ def run_split(n: int, world, items, suite, env_config, executor, revisions, reas
         mine = [items[i] for i in idx]
         return run_batch(mine, suite, replace(env_config, nthread=nthread), executor, revisions, reasoner, rollout,
                          EvidenceLog([dirs[i] for i in idx], mine, getattr(rollout, "evidence", "frames")) if dirs else None, progress, timing)
-    parts = [list(range(k, len(items), n)) for k in range(n)]  # interleaved: the shares' lengths alike
+    parts = shares_of(items, n)
     _batches += 1
     try:  # everything a share needs, or run unsplit (a world or executor that cannot travel)
         blobs = [pickle.dumps(((_batches, k), world, [items[i] for i in idx], suite, replace(env_config, nthread=threads),

@@ -25,6 +25,7 @@ from harness.reasoners.base import FrameView
 
 
 class NavWorld:
+    PER_ROW = ("pose", "paths", "feedback", "seg", "depth", "gid")  # per-row bookkeeping a forked child takes from its base (adahvla_jax.follow)
     dt = C.TICK_S * C.TICKS_PER_DECISION  # seconds per decision
 
     def __init__(self, suite: dict, env_config, instances: list[dict], executor):

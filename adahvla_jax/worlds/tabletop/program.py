@@ -24,6 +24,7 @@ HOLDING_WIDTH = (0.01, 0.075)  # finger gap (m) of a closed hand around an objec
 
 
 class ArmWorld:
+    PER_ROW = ("qpos", "done", "paths", "ee", "feedback", "seg", "depth", "gid")  # per-row bookkeeping a forked child takes from its base (adahvla_jax.follow)
     dt = C.DECISION_STEPS * C.CONTROL_DT
 
     def __init__(self, suite: dict, env_config, instances: list[dict], executor):

@@ -1,0 +1,98 @@
+"""Fork on divergence (adahvla_jax.follow): a child that follows its parent's rollout until it
+decides otherwise comes out, outcome, attribution and evidence alike, exactly as when it is rolled
+out in full beside its shadow; and only the rows that woke were stepped."""
+
+from pathlib import Path
+
+import pytest
+
+from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
+from adahvla_jax.engine import Item
+from adahvla_jax.evaluate import build_run
+from adahvla_jax.evidence import read
+from adahvla_jax.follow import with_bases
+from adahvla_jax.local_pool import shares_of
+
+REVISIONS = Path(__file__).resolve().parents[2] / "harness" / "revisions"
+
+
+def _children(src: str, knob: str, other: str) -> dict:
+    assert knob in src and "    R = obs.request_id\n" in src
+    return {
+        "same": src + "\n# a comment: the same behaviour\n",  # never acts: no physics at all
+        "knob": src.replace(knob, other),  # acts where that parameter first matters
+        # fails at R_5, wherever it is by then (dormant or not): only its own rollout
+        "breaks": src.replace("    R = obs.request_id\n",
+                              "    R = obs.request_id\n    if R == 5:\n        raise RuntimeError('broken at R_5')\n"),
+    }
+
+
+def _score(tmp, suite, parent, children, follow, with_parent, limit, nthread=0):
+    paths = {"parent": parent} if with_parent else {}
+    for name, src in children.items():
+        paths[name] = tmp / f"{name}.py"
+        paths[name].write_text(src)
+    cfg = EvalConfig(env=EnvConfig(suite=suite, nthread=nthread), split="adapt", limit=limit,
+                     rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
+    run = build_run(cfg)
+    outs = {k: tmp / ("on" if follow else "off") / k for k in paths}
+    res = run.score(paths, outs, show_progress=False, shadows={k: parent for k in children})
+    return outs, res
+
+
+def _same(a: dict, b: dict, outs_a: dict, outs_b: dict) -> None:
+    for name in b:
+        strip = lambda rs: [{k: v for k, v in o.items() if k != "followed"} for o in rs]  # noqa: E731
+        assert strip(a[name]["per_instance"]) == strip(b[name]["per_instance"]), name
+        fa = sorted((outs_a[name] / "evidence").glob("*.msgpack"))
+        fb = sorted((outs_b[name] / "evidence").glob("*.msgpack"))
+        assert [f.name for f in fa] == [f.name for f in fb] and fa
+        for x, y in zip(fa, fb):
+            dx, dy = read(x), read(y)
+            dx["outcome"].pop("followed"), dy["outcome"].pop("followed")
+            assert dx == dy, (name, x.name)
+
+
+@pytest.mark.parametrize("with_parent", [True, False], ids=["parent-scored", "parent-added"])
+def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path, with_parent):
+    parent = REVISIONS / "initial_nav.py"
+    kids = _children(parent.read_text(), "confirm_stop: int = 2", "confirm_stop: int = 1")
+    off = _score(tmp_path, "navila-lh", parent, kids, False, with_parent, 6)
+    on = _score(tmp_path, "navila-lh", parent, kids, True, with_parent, 6)
+    _same(on[1], off[1], on[0], off[0])
+    per = {k: on[1][k]["per_instance"] for k in kids}
+    assert all(o["divergence"] == {} and o["decisions"] - 1 <= o["followed"] and o["decisions"] > 5 for o in per["same"])  # stepped at most once: to stop
+    assert any(o["divergence"] for o in per["knob"])  # it acted somewhere ...
+    assert all(o["followed"] <= (o["divergence"] or {}).get("R", o["decisions"]) for o in per["knob"])  # ... and woke by then
+    assert any(0 < o["followed"] < o["decisions"] for o in per["knob"])
+    assert all(o["followed"] == 5 for o in per["breaks"])  # followed R_0..R_4, woke to fail at R_5
+    assert all(o["followed"] == 0 for k in off[1] for o in off[1][k]["per_instance"])
+    assert all(o["status"] == "failed" and "R_5" in o["reason"] for o in per["breaks"])
+
+
+def test_table_top_children_follow_their_parent_and_come_out_the_same(tmp_path):
+    parent = REVISIONS / "initial_arm.py"
+    kids = _children(parent.read_text(), "max_retries: int = 3", "max_retries: int = 1")
+    off = _score(tmp_path, "arena-lh-l1", parent, kids, False, True, 4)
+    on = _score(tmp_path, "arena-lh-l1", parent, kids, True, True, 4)
+    _same(on[1], off[1], on[0], off[0])
+
+
+def _item(key, digest, iid, shadow=None):
+    return Item(key, digest, {"id": iid}, 0, {}, 0, None, shadow)
+
+
+def test_bases_are_the_parents_rollout_on_the_draw_or_one_added_for_two_children():
+    items = [_item("p/a", "P", "a"), _item("c/a", "C", "a", "P"), _item("c/b", "C", "b", "P"),
+             _item("d/b", "D", "b", "P"), _item("e/c", "E", "c", "Q")]
+    out, names = with_bases(items, ["p", "c", "c", "d", "e"])
+    by = {it.key: it for it in out}
+    assert by["c/a"].base == "p/a"  # the parent's own rollout
+    added = [it for it in out if "#base" in it.key]
+    assert len(added) == 1 and added[0].digest == "P" and added[0].instance["id"] == "b"
+    assert by["c/b"].base == by["d/b"].base == added[0].key  # two children want P on b: one is added
+    assert by["e/c"].base is None  # one child alone: its shadow is cheaper than a parent's rollout
+    assert names[out.index(added[0])] is None and sorted(n for n in names if n) == ["c", "c", "d", "e", "p"]
+    for share in shares_of(out, 2):  # a child and its base in one local process
+        keys = {out[k].key for k in share}
+        assert all(out[k].base in keys for k in share if out[k].base)
