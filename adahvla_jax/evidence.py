@@ -49,23 +49,20 @@ def check_level(level: str, allowed=LEVELS) -> str:
 
 class EvidenceLog:
     """Evidence of a batch; ``out`` is one folder, or one folder per item (a batch holding several
-    candidates writes each candidate's rollouts under its own folder; None: a rollout of no
-    candidate, adahvla_jax.follow). ``level``: see the module doc (``none`` is the caller's: it
-    makes no log)."""
+    candidates writes each candidate's rollouts under its own folder). ``level``: see the module doc
+    (``none`` is the caller's: it makes no log)."""
 
     def __init__(self, out, items, level: str = "frames"):
         self.frames = check_level(level, ("decisions", "frames")) == "frames"
         self._last: dict = {}  # b -> (R, rgb) of the rollout's latest stored frame
         outs = list(out) if isinstance(out, (list, tuple)) else [out] * len(items)
-        self.dirs = [Path(o) / "evidence" if o else None for o in outs]
-        for d in set(self.dirs) - {None}:
+        self.dirs = [Path(o) / "evidence" for o in outs]
+        for d in set(self.dirs):
             d.mkdir(parents=True, exist_ok=True)
         self.items = items
         self.records = [dict() for _ in items]  # R_i -> record
 
     def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict) -> None:
-        if self.dirs[b] is None:
-            return
         rec = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose], "handoff": handoff}
         if self.frames:
             rgb = np.asarray(rgb)
@@ -78,15 +75,11 @@ class EvidenceLog:
         self.records[b][R] = rec
 
     def segment(self, b: int, R: int, actions: list[str], poses: np.ndarray) -> None:
-        if self.dirs[b] is None:
-            return
         rec = self.records[b].setdefault(R, {"R": R})
         rec["vla_actions"] = actions
         rec["segment_poses"] = np.round(np.asarray(poses, float), 4).tolist()
 
     def outcome(self, b: int, outcome: dict, path: np.ndarray) -> None:
-        if self.dirs[b] is None:
-            return
         it = self.items[b]
         doc = {"key": it.key, "harness_digest": it.digest, "instance": it.instance["id"],
                "repeat": it.repeat, "seed": outcome.get("seed"), "outcome": outcome,

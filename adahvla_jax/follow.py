@@ -114,36 +114,20 @@ def can_follow(world, env_config, rendered) -> bool:
             and not (rendered is not None and rendered.wanted))
 
 
-def with_bases(items: list, names: list) -> tuple[list, list]:
+def with_bases(items: list) -> list:
     """Each shadowed child's base (``Item.base``): the batch's rollout of its parent on the same
-    draw. Where the parent is not scored in the batch and two or more children want that draw, a
-    rollout of the parent is added for them (its name None: it belongs to no candidate; one
-    parent's physics instead of each child's). A base follows nothing itself. Each base comes
-    first in its group, the group's rollouts side by side, so that a batch cut into parts keeps
-    them together (a child whose base lands in another part runs beside its shadow)."""
+    draw, where the parent is scored in the batch anyway (a rollout added for the children alone
+    costs a parent's physics, which children that act from their first boundaries never repay).
+    A base follows nothing itself."""
     from dataclasses import replace
 
     def draw(it, digest):
         return digest, it.instance["id"], it.seed, it.repeat, id(it.reasoner)
     rollout_of = {draw(it, it.digest): k for k, it in enumerate(items)}
-    wanted: dict = {}
-    for it in items:
-        if it.shadow:
-            wanted.setdefault(draw(it, it.shadow), []).append(it)
-    items, names = list(items), list(names)
-    for d, children in wanted.items():
-        if d not in rollout_of and len(children) > 1:
-            it = children[0]
-            rollout_of[d] = len(items)
-            items.append(replace(it, key=f"{it.shadow[:12]}#base/{it.instance['id']}/s{it.seed}/r{it.repeat}",
-                                 digest=it.shadow, shadow=None, base=None))
-            names.append(None)
-    is_base, group = set(), list(range(len(items)))
+    items, is_base = list(items), set()
     for k, it in enumerate(items):
         p = rollout_of.get(draw(it, it.shadow)) if it.shadow else None
         if p is not None and k not in is_base and items[p].base is None:
             items[k] = replace(it, base=items[p].key)
             is_base.add(p)
-            group[k] = p
-    order = sorted(range(len(items)), key=lambda k: (group[k], k != group[k], k))
-    return [items[k] for k in order], [names[k] for k in order]
+    return items

@@ -84,12 +84,12 @@ class Run:
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
         elif cfg.rollout.follow and cfg.env.backend == "mujoco":  # children follow their parents' rollouts
             from adahvla_jax.follow import with_bases
-            items, names = with_bases(items, names)
+            items = with_bases(items)
         from harness.call_log import attach_call_log
         calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]
         level = getattr(cfg.rollout, "evidence", "frames")
-        logged = bool(dirs) and all(d for d, n in zip(dirs, names) if n is not None) and level != "none"
+        logged = bool(dirs) and all(dirs) and level != "none"
         label = label or (next(iter(candidates)) if len(candidates) == 1 else f"{len(candidates)} candidates")
         t0, timing = time.perf_counter(), {}
         from adahvla_jax.local_pool import run_split

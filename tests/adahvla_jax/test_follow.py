@@ -27,12 +27,12 @@ def _children(src: str, knob: str, other: str) -> dict:
     }
 
 
-def _score(tmp, suite, parent, children, follow, with_parent, limit, nthread=0):
-    paths = {"parent": parent} if with_parent else {}
+def _score(tmp, suite, parent, children, follow, limit):
+    paths = {"parent": parent}
     for name, src in children.items():
         paths[name] = tmp / f"{name}.py"
         paths[name].write_text(src)
-    cfg = EvalConfig(env=EnvConfig(suite=suite, nthread=nthread), split="adapt", limit=limit,
+    cfg = EvalConfig(env=EnvConfig(suite=suite), split="adapt", limit=limit,
                      rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
     run = build_run(cfg)
     outs = {k: tmp / ("on" if follow else "off") / k for k in paths}
@@ -53,12 +53,11 @@ def _same(a: dict, b: dict, outs_a: dict, outs_b: dict) -> None:
             assert dx == dy, (name, x.name)
 
 
-@pytest.mark.parametrize("with_parent", [True, False], ids=["parent-scored", "parent-added"])
-def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path, with_parent):
+def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path):
     parent = REVISIONS / "initial_nav.py"
     kids = _children(parent.read_text(), "confirm_stop: int = 2", "confirm_stop: int = 1")
-    off = _score(tmp_path, "navila-lh", parent, kids, False, with_parent, 6)
-    on = _score(tmp_path, "navila-lh", parent, kids, True, with_parent, 6)
+    off = _score(tmp_path, "navila-lh", parent, kids, False, 6)
+    on = _score(tmp_path, "navila-lh", parent, kids, True, 6)
     _same(on[1], off[1], on[0], off[0])
     per = {k: on[1][k]["per_instance"] for k in kids}
     assert all(o["divergence"] == {} and o["decisions"] - 1 <= o["followed"] and o["decisions"] > 5 for o in per["same"])  # stepped at most once: to stop
@@ -73,8 +72,8 @@ def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path,
 def test_table_top_children_follow_their_parent_and_come_out_the_same(tmp_path):
     parent = REVISIONS / "initial_arm.py"
     kids = _children(parent.read_text(), "max_retries: int = 3", "max_retries: int = 1")
-    off = _score(tmp_path, "arena-lh-l1", parent, kids, False, True, 4)
-    on = _score(tmp_path, "arena-lh-l1", parent, kids, True, True, 4)
+    off = _score(tmp_path, "arena-lh-l1", parent, kids, False, 4)
+    on = _score(tmp_path, "arena-lh-l1", parent, kids, True, 4)
     _same(on[1], off[1], on[0], off[0])
 
 
@@ -82,17 +81,14 @@ def _item(key, digest, iid, shadow=None):
     return Item(key, digest, {"id": iid}, 0, {}, 0, None, shadow)
 
 
-def test_bases_are_the_parents_rollout_on_the_draw_or_one_added_for_two_children():
-    items = [_item("p/a", "P", "a"), _item("c/a", "C", "a", "P"), _item("c/b", "C", "b", "P"),
-             _item("d/b", "D", "b", "P"), _item("e/c", "E", "c", "Q")]
-    out, names = with_bases(items, ["p", "c", "c", "d", "e"])
-    by = {it.key: it for it in out}
-    assert by["c/a"].base == "p/a"  # the parent's own rollout
-    added = [it for it in out if "#base" in it.key]
-    assert len(added) == 1 and added[0].digest == "P" and added[0].instance["id"] == "b"
-    assert by["c/b"].base == by["d/b"].base == added[0].key  # two children want P on b: one is added
-    assert by["e/c"].base is None  # one child alone: its shadow is cheaper than a parent's rollout
-    assert names[out.index(added[0])] is None and sorted(n for n in names if n) == ["c", "c", "d", "e", "p"]
+def test_a_base_is_the_parents_own_rollout_on_the_same_draw():
+    items = [_item("c/a", "C", "a", "P"), _item("p/a", "P", "a", "Q"), _item("c/b", "C", "b", "P"),
+             _item("q/a", "Q", "a")]
+    by = {it.key: it for it in with_bases(items)}
+    assert by["c/a"].base == "p/a"  # the parent's rollout on that draw ...
+    assert by["p/a"].base is None  # ... which then follows nothing itself, though its parent is here
+    assert by["c/b"].base is None  # no rollout of the parent on b: it runs beside its shadow
+    out = list(by.values())
     for share in shares_of(out, 2):  # a child and its base in one local process
         keys = {out[k].key for k in share}
         assert all(out[k].base in keys for k in share if out[k].base)
