@@ -61,18 +61,50 @@ def hypothesis_families(hypothesis: dict | None) -> set:
     return {aliases.get(p, p) for p in str(name).split("+") if p}
 
 
+def recorded(doc: dict) -> dict:
+    """A parent's own rollout on a draw, from its evidence (adahvla_jax.evidence.read), as a shadow
+    (``Item.shadow_record``): {R: (handoff, asks)} of every boundary it decided, and "end": how it
+    ended. Until the first boundary where a child decides otherwise its world is that rollout, so
+    what the parent asked and decided there is what a shadow stepped on the child's observations
+    would ask and decide (rollouts do not depend on what shares their batch): the shadow need not
+    be stepped again."""
+    out: dict = {"end": f"{doc['outcome']['status']}: {doc['outcome']['reason']}".rstrip(": ")}
+    for rec in doc["records"]:
+        if "handoff" in rec:
+            h = {k: rec["handoff"][k] for k in WORLD_FIELDS + REPORTED_FIELDS}
+            out[rec["R"]] = (h, [(k, list(f), p) for k, f, p in rec.get("asks", [])])
+    return out
+
+
+def recorded_rollouts(folder, digest: str) -> dict:
+    """{(instance id, seed, repeat): ``recorded``} of the rollouts of revision ``digest`` in a run
+    folder's evidence (evidence written before asks were recorded gives none: its shadows are stepped)."""
+    from pathlib import Path
+
+    from adahvla_jax.evidence import read
+    out = {}
+    for f in sorted((Path(folder) / "evidence").glob("*.msgpack")):
+        doc = read(f)
+        if doc.get("harness_digest") == digest and doc.get("asks_recorded"):
+            out[(doc["instance"], doc["seed"], doc["repeat"])] = recorded(doc)
+    return out
+
+
 class Shadows:
     """The shadow parents of a batch's shadowed items (``Item.shadow``: the parent's digest).
     ``bases`` ({child row: its base's call key}, adahvla_jax.follow): a child dormant on its
-    parent's own rollout in the batch has that rollout's calls as its shadow's; the others get a
-    shadow stepped for them (call key: the child's + SHADOW)."""
+    parent's own rollout in the batch has that rollout's calls as its shadow's; one with an
+    ``Item.shadow_record`` has the recorded rollout (``recorded``); the others get a shadow
+    stepped for them (call key: the child's + SHADOW)."""
 
     def __init__(self, items, bases: dict | None = None):
         bases = bases or {}
         self.parent = {b: it.shadow for b, it in enumerate(items) if getattr(it, "shadow", None)}
         self.child = {b: items[b].key for b in self.parent}
         self.keys = {b: bases.get(b, items[b].key + SHADOW) for b in self.parent}
-        self.own = {b: self.keys[b] for b in self.parent if b not in bases}  # shadows stepped here
+        self.record = {b: items[b].shadow_record for b in self.parent
+                       if b not in bases and getattr(items[b], "shadow_record", None) is not None}
+        self.own = {b: self.keys[b] for b in self.parent if b not in bases and b not in self.record}  # stepped here
         self.state: dict = {}
         self.live = set()
         self.divergence: dict = {}  # b -> the first divergence (or the shadow's own failure)
@@ -82,7 +114,10 @@ class Shadows:
         return [(key, self.parent[b], tasks[b]) for b, key in self.own.items()]
 
     def on_reset(self, results: dict) -> None:
+        self.live |= set(self.record)
         for b, key in self.keys.items():
+            if b in self.record:
+                continue
             r = results[key]
             if r.ok:
                 self.state[b], _ = r.state, self.live.add(b)
@@ -99,14 +134,22 @@ class Shadows:
         frames, payload)] of this boundary); the first difference ends the shadow."""
         if b not in self.live:
             return
-        r = results[self.keys[b]]
-        if not r.ok:
-            self.live.discard(b)
-            self.divergence[b] = {"R": R, "shadow_failed": f"the parent failed on the child's observations: {r.error}"}
-            return
-        self.state[b] = r.state
-        parent = r.handoff
-        mine, theirs = asks.get(self.child[b], []), asks.get(self.keys[b], [])
+        mine = asks.get(self.child[b], [])
+        if b in self.record:
+            if R not in self.record[b]:
+                self.live.discard(b)
+                self.divergence[b] = {"R": R, "shadow_failed": f"the parent's own rollout decided nothing at R_{R} "
+                                                               f"({self.record[b]['end']})"}
+                return
+            parent, theirs = self.record[b][R]
+        else:
+            r = results[self.keys[b]]
+            if not r.ok:
+                self.live.discard(b)
+                self.divergence[b] = {"R": R, "shadow_failed": f"the parent failed on the child's observations: {r.error}"}
+                return
+            self.state[b] = r.state
+            parent, theirs = r.handoff, asks.get(self.keys[b], [])
         diff = {k: [parent[k], child[k]] for k in WORLD_FIELDS if parent[k] != child[k]}
         if diff or mine != theirs:
             diff.update({k: [parent[k], child[k]] for k in REPORTED_FIELDS if parent[k] != child[k]})

@@ -69,8 +69,10 @@ class RolloutConfig:
     evidence_frames: str = ""
     evidence: str = "frames"  # how much evidence is written: none | decisions | frames (adahvla_jax.evidence)
     # C engine: a child scored in the batch of its parent's rollout on the same draw follows that
-    # rollout until it decides otherwise, then forks from its state (adahvla_jax.follow); the same
-    # outcomes, less physics. False: every child is rolled out in full beside its shadow
+    # rollout until it decides otherwise, then forks from its state (adahvla_jax.follow), and one
+    # whose parent's rollout on the draw is recorded replays it as its shadow (attribution.recorded):
+    # the same outcomes, less physics and fewer harness steps. False: every child is rolled out in
+    # full beside a shadow stepped for it
     follow: bool = True
 
     def draws(self) -> list[tuple[int, int]]:

@@ -58,6 +58,7 @@ class Item:
     reasoner: Any = None
     shadow: str | None = None  # a parent revision's digest, stepped beside it (adahvla_jax.attribution)
     base: str | None = None  # the key of this batch's rollout of that parent on the same draw: followed (adahvla_jax.follow)
+    shadow_record: dict | None = None  # that parent's own rollout on this draw, recorded: the shadow (attribution.recorded)
 
 
 @dataclass
@@ -182,7 +183,7 @@ class Batch:
         self.serve = Reasoners(backends, self.frames, truth, [draw_key(it) for it in items],
                                {**{it.key: b for b, it in enumerate(items)},
                                 **{k: b for b, k in self.shadows.own.items()}}, render)
-        self.serve.record = {k for b, s in self.shadows.keys.items() for k in (s, items[b].key)}
+        self.serve.record = {it.key for it in items} | set(self.shadows.own.values())  # what each asks: evidence, shadows
         n = B + len(self.pads)
         self.active = np.arange(n) < B
         self.active[list(self.follow.base)] = False  # dormant: stepped only once they wake
@@ -282,7 +283,7 @@ class Batch:
                     self.shadows.compare(b, R, h, results, asks)
                     if self.evidence is not None:
                         with self.clock("evidence"):
-                            self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h)
+                            self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h, asks.get(it.key))
                     if h["stop"]:
                         self.declared[b] = True
                         self.active[b] = False
@@ -299,7 +300,7 @@ class Batch:
                 self.shadows.compare(b, R, h, results, asks)
                 if self.evidence is not None:
                     with self.clock("evidence"):
-                        self.evidence.decision(b, R, t, self.world.pose_record(p), shown[b], h)
+                        self.evidence.decision(b, R, t, self.world.pose_record(p), shown[b], h, asks.get(it.key))
                 text = self.prev_query[b] = h["query"]
             queries.append(self.encode(text, it.digest))
         queries += [self.encode("")] * len(self.pads)

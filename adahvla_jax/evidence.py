@@ -62,8 +62,12 @@ class EvidenceLog:
         self.items = items
         self.records = [dict() for _ in items]  # R_i -> record
 
-    def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict) -> None:
+    def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict, asks: list | None = None) -> None:
+        """``asks``: what the harness asked the reasoner at R, [(kind, frame ids, payload JSON)] (the
+        recorded rollout a child's attribution replays: adahvla_jax.attribution.recorded)."""
         rec = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose], "handoff": handoff}
+        if asks:
+            rec["asks"] = [[k, list(f), p] for k, f, p in asks]
         if self.frames:
             rgb = np.asarray(rgb)
             last = self._last.get(b)
@@ -84,6 +88,7 @@ class EvidenceLog:
         doc = {"key": it.key, "harness_digest": it.digest, "instance": it.instance["id"],
                "repeat": it.repeat, "seed": outcome.get("seed"), "outcome": outcome,
                "path": np.round(np.asarray(path, float), 4).tolist(),
+               "asks_recorded": True,  # each decision's record holds what was asked (adahvla_jax.attribution.recorded)
                "records": [self.records[b][r] for r in sorted(self.records[b])]}
         path = self.dirs[b] / f"{safe_name(it.key)}.msgpack"
         tmp = path.with_name(path.name + ".tmp")  # a new file: never a torn one, never through a hard link

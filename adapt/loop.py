@@ -321,6 +321,8 @@ def score_round(restarts: list[Restart], log=print) -> None:
                           reasoners={k2: r.agents.reasoner for k2, (r, n, _) in jobs.items()},
                           shadows={k2: r.source_path(r.graph.nodes[n["parent"]]) for k2, (r, n, _) in jobs.items()
                                    if n["parent"] is not None},  # attribution: each child's parent beside it
+                          shadow_records={k2: r.adapt_dir(r.graph.nodes[n["parent"]]) for k2, (r, n, _) in jobs.items()
+                                          if n["parent"] is not None},  # ... or its rollouts there, replayed
                           instances={k2: missing for k2, (_, _, missing) in jobs.items()})
             for r, n, _ in jobs.values():
                 merge_stage(r.adapt_dir(n) / f"stage{k}", r.adapt_dir(n))

@@ -44,14 +44,17 @@ class Run:
 
     def score(self, candidates: dict, outs: dict | None = None, show_progress: bool = True,
               label: str = "", seeds: dict | None = None, reasoners: dict | None = None,
-              repeats: dict | None = None, shadows: dict | None = None, instances: dict | None = None) -> dict:
+              repeats: dict | None = None, shadows: dict | None = None, instances: dict | None = None,
+              shadow_records: dict | None = None) -> dict:
         """Score several harness revisions ({name: path}) in ONE batch; each gets its own results
         (and, where outs[name] is set, results.json + evidence/ there). ``seeds``, ``reasoners`` and
         ``repeats`` ({name: ...}) override the config's for some candidates, so that candidates of
         several adaptation restarts share a batch; a rollout does not depend on what shares it.
         ``shadows`` ({name: the parent's path}) steps each named candidate's parent beside it on the
         candidate's observations, and records where their decisions first differ in each outcome's
-        ``divergence`` (adahvla_jax.attribution). ``instances`` ({name: ids}) scores a candidate
+        ``divergence`` (adahvla_jax.attribution); ``shadow_records`` ({name: a run folder holding
+        the parent's own rollouts}) replays those, where they are on the candidate's draws, instead
+        of stepping the parent again (attribution.recorded). ``instances`` ({name: ids}) scores a candidate
         on those instances of the split only (a race's stage). On the C engine a batch holds at most
         ``RolloutConfig.max_batch`` rollouts (default: the world's ``max_batch``; every instance steps its
         own model copy); a larger one runs as parts one after another."""
@@ -64,21 +67,26 @@ class Run:
         from harness.sandbox import revision_digest
 
         cfg, outs, seeds, reasoners, repeats = self.config, outs or {}, seeds or {}, reasoners or {}, repeats or {}
-        shadows, instances = shadows or {}, instances or {}
+        shadows, instances, shadow_records = shadows or {}, instances or {}, shadow_records or {}
+        from adahvla_jax.attribution import recorded_rollouts
+        loaded: dict = {}  # (folder, digest) -> the parent's recorded rollouts: siblings share them
         by_id = {i["id"]: i for i in self.suite["instances"]}
         options = harness_options(cfg.harness.ablate)
         items, revisions, names, digests = [], {}, [], {}
         for name, path in candidates.items():
             digest = revision_digest(Path(path).read_text())
             revisions[digest], digests[name] = str(path), digest
-            shadow = None
+            shadow, records = None, {}
             if name in shadows:
                 shadow = revision_digest(Path(shadows[name]).read_text())
                 revisions[shadow] = str(shadows[name])
+                if name in shadow_records and cfg.rollout.follow and cfg.env.backend == "mujoco":
+                    where = (str(shadow_records[name]), shadow)
+                    records = loaded[where] = loaded.get(where) or recorded_rollouts(*where)
             for seed, r in candidate_rollout(cfg.rollout, name, seeds, repeats).draws():
                 for iid in instances.get(name, self.instance_ids()):
                     items.append(Item(f"{name}/{digest[:12]}/{iid}/s{seed}/r{r}", digest, by_id[iid], r, options,
-                                      seed, reasoners.get(name), shadow))
+                                      seed, reasoners.get(name), shadow, shadow_record=records.get((iid, seed, r))))
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]

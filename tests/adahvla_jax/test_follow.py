@@ -92,3 +92,35 @@ def test_a_base_is_the_parents_own_rollout_on_the_same_draw():
     for share in shares_of(out, 2):  # a child and its base in one local process
         keys = {out[k].key for k in share}
         assert all(out[k].base in keys for k in share if out[k].base)
+
+
+def test_a_parents_recorded_rollout_is_replayed_as_the_shadow(tmp_path, monkeypatch):
+    from adahvla_jax.attribution import SHADOW
+    from harness.sandbox import HarnessPool
+    parent = REVISIONS / "initial_nav.py"
+    src = parent.read_text()
+    kids = {**_children(src, "confirm_stop: int = 2", "confirm_stop: int = 1"),
+            "asks": src.replace("recent_frames: int = 3", "recent_frames: int = 0")}  # other frames, same decisions at first
+    shadow_steps = []
+    step = HarnessPool.step
+    monkeypatch.setattr(HarnessPool, "step", lambda self, calls, serve: (
+        shadow_steps.extend(c[0] for c in calls if c[0].endswith(SHADOW)), step(self, calls, serve))[1])
+    cfg = lambda follow: EvalConfig(env=EnvConfig(suite="navila-lh"), split="adapt", limit=6,  # noqa: E731
+                                    rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
+    build_run(cfg(True)).score({"parent": parent}, {"parent": tmp_path / "parent"}, show_progress=False)
+    paths = {}
+    for name, text in kids.items():
+        paths[name] = tmp_path / f"{name}.py"
+        paths[name].write_text(text)
+    runs = {}
+    for follow in (False, True):
+        shadow_steps.clear()
+        outs = {k: tmp_path / f"replay{follow}" / k for k in kids}
+        runs[follow] = outs, build_run(cfg(follow)).score(
+            paths, outs, show_progress=False, shadows={k: parent for k in kids},
+            shadow_records={k: tmp_path / "parent" for k in kids})
+        assert bool(shadow_steps) != follow  # replayed: no shadow stepped at all
+    (on_outs, on), (off_outs, off) = runs[True], runs[False]
+    _same(on, off, on_outs, off_outs)
+    divs = [o["divergence"] for o in on["asks"]["per_instance"]]
+    assert any(d and "asks" in d["diff"] for d in divs)  # the recorded asks are compared too
