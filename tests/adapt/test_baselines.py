@@ -8,7 +8,7 @@ from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import make_reasoner
 from adahvla_jax.worlds import get_world
 from adapt.edit_space import space
-from adapt.loop import AdaptConfig, Restart
+from adapt.loop import AdaptConfig, Restart, never_acted
 from adapt.memory import AdaptationMemory
 from adapt.search_agents import OFFLINE_AGENTS, offline_agents
 
@@ -27,7 +27,8 @@ def _run(tmp_path, name, budget=4, seed=0):
 def test_baseline_builds_a_valid_graph_from_the_same_space(tmp_path, name):
     g, best, initial = _run(tmp_path, name)
     nodes = g["nodes"]
-    assert g["done"] and g["selected"] == best["index"] and len(nodes) == 4
+    free = min(sum(map(never_acted, nodes)), 4 - 1)  # children that never acted go free (budget 4)
+    assert g["done"] and g["selected"] == best["index"] and len(nodes) - free == 4
     names = {e.name for e in space(initial)}
     for n in nodes[1:]:
         parent = nodes[n["parent"]]

@@ -18,7 +18,7 @@ from adahvla_jax.evaluate import make_reasoner
 from adahvla_jax.worlds import get_world, load_suite
 from adapt.catalogue import BY_NAME
 from adapt.edit_space import space
-from adapt.loop import AdaptConfig, Restart
+from adapt.loop import AdaptConfig, Restart, never_acted
 from adapt.memory import AdaptationMemory
 from adapt.search_agents import RankedAgents
 
@@ -56,7 +56,8 @@ def test_offline_loop_builds_a_graph_and_never_shows_test_results(tmp_path):
     r = Restart(tmp_path / "r0", acfg, ecfg, get_world("fake").harnesses["initial"], agents, AdaptationMemory(tmp_path / "mem"))
     best = r.run()
     g = json.loads((tmp_path / "r0" / "graph.json").read_text())
-    assert 2 <= len(g["nodes"]) <= 3 and g["done"] and g["selected"] == best["index"]
+    free = min(sum(map(never_acted, g["nodes"])), 3 - 1)  # children that never acted go free (budget 3)
+    assert 2 <= len(g["nodes"]) - free <= 3 and g["done"] and g["selected"] == best["index"]
     child = g["nodes"][1]
     initial = get_world("fake").harnesses["initial"].read_text()
     assert child["parent"] == 0 and child["revision"] in {e.name for e in space(initial)} and child["review"]["eligible"]
