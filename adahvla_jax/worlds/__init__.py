@@ -9,7 +9,9 @@ used), so no code outside a world's own modules ever tests a suite name:
 The built-in worlds are ``navigation`` (Go2, navila-lh) and ``tabletop`` (Panda, arena-lh-l1/l2).
 A world's *program* is the class the engine drives: built from (suite, env config, instances,
 executor), it owns the batch, its segment between boundaries, what a harness observes and what a
-privileged reasoner may know, and the episode metrics (see ``adahvla_jax.engine``).
+privileged reasoner may know, and the episode metrics (see ``adahvla_jax.engine``). A program that
+names its per-row host attributes (``PER_ROW``) lets a child fork from its parent's row on the C
+engine (``adahvla_jax.follow``); one that does not has every child rolled out in full.
 """
 
 from __future__ import annotations
