@@ -108,10 +108,9 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
-        if key in self.record:  # a shadowed child or its shadow: attribution compares what they ask
-            import json
+        if key in self.record:  # what attribution compares (and the evidence keeps): kind, frames, payload digest
             with self._lock:
-                self.asked.setdefault(key, []).append((kind, list(refs), json.dumps(payload, sort_keys=True, default=str)))
+                self.asked.setdefault(key, []).append((kind, list(refs), payload_digest(payload)))
         backend = self.backends[b]
         size = wants_rendered_frames(backend)
         if size is not None and self.render is not None:
@@ -415,6 +414,13 @@ def padding(backend: str, B: int) -> int:
     if jax.default_backend() == "cpu":
         return 0
     return max(16, 1 << (B - 1).bit_length()) - B
+
+
+def payload_digest(payload: dict) -> str:
+    """An ask's payload, for telling two asks apart: 16 hex digits of its canonical JSON."""
+    import hashlib
+    import json
+    return hashlib.blake2b(json.dumps(payload, sort_keys=True, default=str).encode(), digest_size=8).hexdigest()
 
 
 def draw_key(it: Item) -> str:

@@ -63,7 +63,7 @@ class EvidenceLog:
         self.records = [dict() for _ in items]  # R_i -> record
 
     def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict, asks: list | None = None) -> None:
-        """``asks``: what the harness asked the reasoner at R, [(kind, frame ids, payload JSON)] (the
+        """``asks``: what the harness asked the reasoner at R, [(kind, frame ids, payload digest)] (the
         recorded rollout a child's attribution replays: adahvla_jax.attribution.recorded)."""
         rec = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose], "handoff": handoff}
         if asks:
