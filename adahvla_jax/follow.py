@@ -114,20 +114,23 @@ def can_follow(world, env_config, rendered) -> bool:
             and not (rendered is not None and rendered.wanted))
 
 
-def with_bases(items: list) -> list:
+def with_bases(items: list, names: list) -> tuple[list, list]:
     """Each shadowed child's base (``Item.base``): the batch's rollout of its parent on the same
     draw, where the parent is scored in the batch anyway (a rollout added for the children alone
     costs a parent's physics, which children that act from their first boundaries never repay).
-    A base follows nothing itself."""
+    A base follows nothing itself. Items (and their ``names``) are reordered so that each base's
+    children come right after it: a batch cut into parts (``max_batch``) keeps them together."""
     from dataclasses import replace
 
     def draw(it, digest):
         return digest, it.instance["id"], it.seed, it.repeat, id(it.reasoner)
     rollout_of = {draw(it, it.digest): k for k, it in enumerate(items)}
-    items, is_base = list(items), set()
+    items, is_base, group = list(items), set(), list(range(len(items)))
     for k, it in enumerate(items):
         p = rollout_of.get(draw(it, it.shadow)) if it.shadow else None
         if p is not None and k not in is_base and items[p].base is None:
             items[k] = replace(it, base=items[p].key)
             is_base.add(p)
-    return items
+            group[k] = p
+    order = sorted(range(len(items)), key=lambda k: (group[k], k != group[k], k))
+    return [items[k] for k in order], [names[k] for k in order]

@@ -68,6 +68,7 @@ class Run:
 
         cfg, outs, seeds, reasoners, repeats = self.config, outs or {}, seeds or {}, reasoners or {}, repeats or {}
         shadows, instances, shadow_records = shadows or {}, instances or {}, shadow_records or {}
+        reuse = cfg.rollout.follow and cfg.env.backend == "mujoco"  # the parent's own rollout (adahvla_jax.follow)
         from adahvla_jax.attribution import recorded_rollouts
         loaded: dict = {}  # (folder, digest) -> the parent's recorded rollouts: siblings share them
         by_id = {i["id"]: i for i in self.suite["instances"]}
@@ -80,7 +81,7 @@ class Run:
             if name in shadows:
                 shadow = revision_digest(Path(shadows[name]).read_text())
                 revisions[shadow] = str(shadows[name])
-                if name in shadow_records and cfg.rollout.follow and cfg.env.backend == "mujoco":
+                if name in shadow_records and reuse:
                     where = (str(shadow_records[name]), shadow)
                     records = loaded[where] = loaded.get(where) or recorded_rollouts(*where)
             for seed, r in candidate_rollout(cfg.rollout, name, seeds, repeats).draws():
@@ -90,9 +91,9 @@ class Run:
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
-        elif cfg.rollout.follow and cfg.env.backend == "mujoco":  # children follow their parents' rollouts
+        elif reuse:  # children follow their parents' rollouts in the batch
             from adahvla_jax.follow import with_bases
-            items = with_bases(items)
+            items, names = with_bases(items, names)
         from harness.call_log import attach_call_log
         calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]

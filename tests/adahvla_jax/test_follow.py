@@ -84,11 +84,13 @@ def _item(key, digest, iid, shadow=None):
 def test_a_base_is_the_parents_own_rollout_on_the_same_draw():
     items = [_item("c/a", "C", "a", "P"), _item("p/a", "P", "a", "Q"), _item("c/b", "C", "b", "P"),
              _item("q/a", "Q", "a")]
-    by = {it.key: it for it in with_bases(items)}
+    out, names = with_bases(items, ["c", "p", "c", "q"])
+    by = {it.key: it for it in out}
     assert by["c/a"].base == "p/a"  # the parent's rollout on that draw ...
     assert by["p/a"].base is None  # ... which then follows nothing itself, though its parent is here
     assert by["c/b"].base is None  # no rollout of the parent on b: it runs beside its shadow
-    out = list(by.values())
+    assert [it.key for it in out][:2] == ["p/a", "c/a"]  # a base's children right after it ...
+    assert dict(zip([it.key for it in out], names)) == {"c/a": "c", "p/a": "p", "c/b": "c", "q/a": "q"}  # ... names alike
     for share in shares_of(out, 2):  # a child and its base in one local process
         keys = {out[k].key for k in share}
         assert all(out[k].base in keys for k in share if out[k].base)
