@@ -9,6 +9,8 @@ only that instance, with the reason recorded.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import threading
 import time
 from collections import defaultdict
@@ -337,8 +339,9 @@ class Batch:
                 if self.evidence is not None:
                     with self.clock("evidence"):
                         self.evidence.segment(c, R, *records[p])
-        for p, c in self.follow.ended(self.active):  # its base's rollout ended in the segment: so did its own
-            self.carry = fork_rows(self.world, self.carry, [(p, c)])
+        ended = self.follow.ended(self.active)  # its base's rollout ended in the segment: so did its own
+        self.carry = fork_rows(self.world, self.carry, ended)
+        for p, c in ended:
             self.fail(c, self.outcomes[p].status, self.outcomes[p].reason)
 
     def wake(self, pairs: list[tuple[int, int]]) -> None:
@@ -418,8 +421,6 @@ def padding(backend: str, B: int) -> int:
 
 def payload_digest(payload: dict) -> str:
     """An ask's payload, for telling two asks apart: 16 hex digits of its canonical JSON."""
-    import hashlib
-    import json
     return hashlib.blake2b(json.dumps(payload, sort_keys=True, default=str).encode(), digest_size=8).hexdigest()
 
 

@@ -27,17 +27,26 @@ def _children(src: str, knob: str, other: str) -> dict:
     }
 
 
-def _score(tmp, suite, parent, children, follow, limit):
-    paths = {"parent": parent}
+def _on_and_off(tmp, suite, parent, children, limit, records=None, after=lambda follow: None):
+    """The children scored beside their parent's shadow with following (and replaying) off, then
+    on: {follow: (output folders, results)}, after checking both come out the same; ``after(follow)``
+    runs after each. With ``records`` (the parent's run folder) the parent is not in the batch and
+    its recorded rollouts are replayed."""
+    paths = {} if records else {"parent": parent}
     for name, src in children.items():
         paths[name] = tmp / f"{name}.py"
         paths[name].write_text(src)
-    cfg = EvalConfig(env=EnvConfig(suite=suite), split="adapt", limit=limit,
-                     rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
-    run = build_run(cfg)
-    outs = {k: tmp / ("on" if follow else "off") / k for k in paths}
-    res = run.score(paths, outs, show_progress=False, shadows={k: parent for k in children})
-    return outs, res
+    runs = {}
+    for follow in (False, True):
+        cfg = EvalConfig(env=EnvConfig(suite=suite), split="adapt", limit=limit,
+                         rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
+        outs = {k: tmp / ("on" if follow else "off") / k for k in paths}
+        runs[follow] = outs, build_run(cfg).score(
+            paths, outs, show_progress=False, shadows={k: parent for k in children},
+            shadow_records={k: records for k in children} if records else None)
+        after(follow)
+    _same(runs[True][1], runs[False][1], runs[True][0], runs[False][0])
+    return runs
 
 
 def _same(a: dict, b: dict, outs_a: dict, outs_b: dict) -> None:
@@ -56,9 +65,8 @@ def _same(a: dict, b: dict, outs_a: dict, outs_b: dict) -> None:
 def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path):
     parent = REVISIONS / "initial_nav.py"
     kids = _children(parent.read_text(), "confirm_stop: int = 2", "confirm_stop: int = 1")
-    off = _score(tmp_path, "navila-lh", parent, kids, False, 6)
-    on = _score(tmp_path, "navila-lh", parent, kids, True, 6)
-    _same(on[1], off[1], on[0], off[0])
+    runs = _on_and_off(tmp_path, "navila-lh", parent, kids, 6)
+    on, off = runs[True], runs[False]
     per = {k: on[1][k]["per_instance"] for k in kids}
     assert all(o["divergence"] == {} and o["decisions"] - 1 <= o["followed"] and o["decisions"] > 5 for o in per["same"])  # stepped at most once: to stop
     assert any(o["divergence"] for o in per["knob"])  # it acted somewhere ...
@@ -72,9 +80,7 @@ def test_navigation_children_follow_their_parent_and_come_out_the_same(tmp_path)
 def test_table_top_children_follow_their_parent_and_come_out_the_same(tmp_path):
     parent = REVISIONS / "initial_arm.py"
     kids = _children(parent.read_text(), "max_retries: int = 3", "max_retries: int = 1")
-    off = _score(tmp_path, "arena-lh-l1", parent, kids, False, 4)
-    on = _score(tmp_path, "arena-lh-l1", parent, kids, True, 4)
-    _same(on[1], off[1], on[0], off[0])
+    _on_and_off(tmp_path, "arena-lh-l1", parent, kids, 4)
 
 
 def _item(key, digest, iid, shadow=None):
@@ -107,22 +113,17 @@ def test_a_parents_recorded_rollout_is_replayed_as_the_shadow(tmp_path, monkeypa
     step = HarnessPool.step
     monkeypatch.setattr(HarnessPool, "step", lambda self, calls, serve: (
         shadow_steps.extend(c[0] for c in calls if c[0].endswith(SHADOW)), step(self, calls, serve))[1])
-    cfg = lambda follow: EvalConfig(env=EnvConfig(suite="navila-lh"), split="adapt", limit=6,  # noqa: E731
-                                    rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
-    build_run(cfg(True)).score({"parent": parent}, {"parent": tmp_path / "parent"}, show_progress=False)
-    paths = {}
-    for name, text in kids.items():
-        paths[name] = tmp_path / f"{name}.py"
-        paths[name].write_text(text)
-    runs = {}
-    for follow in (False, True):
+    cfg = EvalConfig(env=EnvConfig(suite="navila-lh"), split="adapt", limit=6,
+                     rollout=RolloutConfig(repeats=1, local_processes=1))
+    build_run(cfg).score({"parent": parent}, {"parent": tmp_path / "parent"}, show_progress=False)
+    stepped = {}
+
+    def count(follow):
+        stepped[follow] = len(shadow_steps)
         shadow_steps.clear()
-        outs = {k: tmp_path / f"replay{follow}" / k for k in kids}
-        runs[follow] = outs, build_run(cfg(follow)).score(
-            paths, outs, show_progress=False, shadows={k: parent for k in kids},
-            shadow_records={k: tmp_path / "parent" for k in kids})
-        assert bool(shadow_steps) != follow  # replayed: no shadow stepped at all
-    (on_outs, on), (off_outs, off) = runs[True], runs[False]
-    _same(on, off, on_outs, off_outs)
+    shadow_steps.clear()
+    runs = _on_and_off(tmp_path, "navila-lh", parent, kids, 6, records=tmp_path / "parent", after=count)
+    assert stepped[False] and not stepped[True]  # replayed: no shadow stepped at all
+    on = runs[True][1]
     divs = [o["divergence"] for o in on["asks"]["per_instance"]]
     assert any(d and "asks" in d["diff"] for d in divs)  # the recorded asks are compared too
