@@ -135,6 +135,17 @@ class Reasoners:
             raise
         return validate_reply(kind, reply)
 
+    def prepare(self, views: dict) -> None:
+        """Hand each backend that batches its perception (``prepare``) the boundary's new views of
+        the instances it serves, before their harnesses ask about them."""
+        rows: dict = {}
+        for b, v in views.items():
+            backend = self.backends[b]
+            if hasattr(backend, "prepare"):
+                rows.setdefault(id(backend), (backend, []))[1].append(v)
+        for backend, vs in rows.values():
+            backend.prepare(vs)
+
     def note_unavailable(self, b: int, outcome: "Outcome") -> None:
         """Record the failed asks in the outcome; an unsuccessful rollout names them in its reason."""
         n, last = self.unavailable[b]
@@ -260,6 +271,7 @@ class Batch:
             steps.append((it.key, it.digest, self.state[it.key], observed[p]))
         steps += self.shadows.steps(observed)
         with self.clock("harness (workers, reasoner)"):
+            self.serve.prepare(views)
             results = self.pool.step(steps, self.serve) if steps else {}
         if self.serve.fatal is not None:
             raise self.serve.fatal

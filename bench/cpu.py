@@ -39,18 +39,19 @@ def timed_segment(seg, carry, query, ctx, active):
     t0 = now()
     for t in range(C.TICKS_PER_DECISION):
         a = now()
-        es, action, _ = seg._act(es, sg, depth, query, first_tick_only(ctx, t), seg.params)
+        es, action, _ = seg._act(es, sg, depth, query, first_tick_only(ctx, t), seg.params, None, None, None)
         action = np.asarray(action)  # waits for the jitted act
         b = now()
         cmd = COMMANDS[np.asarray(action)] * active[:, None]  # numpy: no op-by-op dispatch
         c = now()
         T["executor"] += b - a
         T["command"] += c - b
-        for _ in range(env.steps_per_tick):
+        open_loop = getattr(seg.loco, "open_loop", False)  # as CSegment: one ctrl call a tick
+        for _ in range(1 if open_loop else env.steps_per_tick):
             a = now()
             u = np.asarray(seg._ctrl(cmd, phys.qpos(state), phys.qvel(state)))
             b = now()
-            state = phys.step(state, u, env.nsub, active)
+            state = phys.step(state, u, env.nsub * (env.steps_per_tick if open_loop else 1), active)
             c = now()
             T["locomotion"] += b - a
             T["physics"] += c - b

@@ -51,39 +51,50 @@ def blobs(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> 
     """Blobs of every code >= min_code. A neighbour pixel occludes when its code is >= occluders
     (a thing, not floor or table), differs, and is nearer by more than 5 cm. (Depths are finite:
     ray distances within the camera's range.)"""
+    return blobs_many(np.asarray(seg)[None], np.asarray(depth)[None], min_code, occluders)[0]
+
+
+def blobs_many(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int) -> list[dict[int, Blob]]:
+    """``blobs`` of n frames of one size ([n, H, W]) in one vectorised pass: the same blobs, number
+    for number, as one frame at a time (each frame's pixels are grouped apart, in the same order)."""
     seg = np.asarray(seg)
     depth = np.asarray(depth, np.float32)
-    W = seg.shape[1]
+    n_frames, W = seg.shape[0], seg.shape[2]
     edge, cut = _outline(seg, depth, occluders)
-    flat, flat_depth = seg.ravel(), depth.ravel()
-    px = np.flatnonzero(flat >= min_code)
+    flat, flat_depth = seg.reshape(n_frames, -1), depth.reshape(n_frames, -1)
+    frame, px = np.nonzero(flat >= min_code)  # frame by frame, pixels in order
+    out: list[dict[int, Blob]] = [{} for _ in range(n_frames)]
     if not len(px):
-        return {}
-    px = px[np.lexsort((flat_depth[px], flat[px]))]  # by code, then by depth within a code
-    code, d = flat[px], flat_depth[px]
-    starts = np.flatnonzero(np.r_[True, code[1:] != code[:-1]])
+        return out
+    code, d = flat[frame, px], flat_depth[frame, px]
+    order = np.lexsort((d, code, frame))  # by frame, code, then depth within a code
+    frame, px, code, d = frame[order], px[order], code[order], d[order]
+    starts = np.flatnonzero(np.r_[True, (code[1:] != code[:-1]) | (frame[1:] != frame[:-1])])
     n = np.diff(np.r_[starts, len(px)])
     rows, cols = px // W, px % W
     mid = starts + (n - 1) // 2  # the median: the middle depth, or the mean of the middle two
     median = np.where(n % 2 == 1, d[mid], (d[mid] + d[np.minimum(mid + 1, len(px) - 1)]) / np.float32(2))
     sums = {k: np.add.reduceat(v, starts) for k, v in
-            (("row", rows), ("col", cols), ("cut", cut.ravel()[px]), ("edge", edge.ravel()[px]))}
+            (("row", rows), ("col", cols), ("cut", cut[frame, rows, cols]), ("edge", edge[frame, rows, cols]))}
     lo = {k: np.minimum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
     hi = {k: np.maximum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
-    return {int(code[s]): Blob(int(code[s]), int(n[k]), float(sums["row"][k] / n[k]), float(sums["col"][k] / n[k]),
-                               (int(lo["col"][k]), int(hi["col"][k])), (int(lo["row"][k]), int(hi["row"][k])),
-                               float(d[s]), float(median[k]), int(sums["cut"][k]) / max(int(sums["edge"][k]), 1), W)
-            for k, s in enumerate(starts)}
+    for k, s in enumerate(starts):
+        out[frame[s]][int(code[s])] = Blob(
+            int(code[s]), int(n[k]), float(sums["row"][k] / n[k]), float(sums["col"][k] / n[k]),
+            (int(lo["col"][k]), int(hi["col"][k])), (int(lo["row"][k]), int(hi["row"][k])),
+            float(d[s]), float(median[k]), int(sums["cut"][k]) / max(int(sums["edge"][k]), 1), W)
+    return out
 
 
 def _outline(seg: np.ndarray, depth: np.ndarray, occluders: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel, of its 4 neighbours: how many are outline (the border or another code) and how
-    many of those cut the blob (the border, or a nearer occluder of another code)."""
+    """Per pixel of each frame ([n, H, W]), of its 4 neighbours: how many are outline (the border
+    or another code) and how many of those cut the blob (the border, or a nearer occluder of
+    another code)."""
     edge = np.zeros(seg.shape, np.int32)
     cut = np.zeros(seg.shape, np.int32)
     below = depth - 0.05
-    for a in (0, 1):  # rows, then columns: each pixel against its next and its previous neighbour
-        lo, hi = [slice(None)] * 2, [slice(None)] * 2
+    for a in (1, 2):  # rows, then columns: each pixel against its next and its previous neighbour
+        lo, hi = [slice(None)] * 3, [slice(None)] * 3
         lo[a], hi[a] = slice(None, -1), slice(1, None)
         lo, hi = tuple(lo), tuple(hi)
         differs = seg[lo] != seg[hi]
@@ -92,7 +103,7 @@ def _outline(seg: np.ndarray, depth: np.ndarray, occluders: int) -> tuple[np.nda
         cut[lo] += differs & (seg[hi] >= occluders) & (depth[hi] < below[lo])
         cut[hi] += differs & (seg[lo] >= occluders) & (depth[lo] < below[hi])
         for end in (0, -1):  # the border
-            side = [slice(None)] * 2
+            side = [slice(None)] * 3
             side[a] = end
             edge[tuple(side)] += 1
             cut[tuple(side)] += 1
@@ -188,6 +199,30 @@ class Perceiver:
         me.seed = (self.seed, key)
         return me
 
+    def prepare(self, frames: list) -> None:
+        """Find the blobs of many frames at once (the engine hands over each boundary's new views
+        before the harnesses ask about them): ``_blobs`` then finds them cached. The same blobs as
+        one frame at a time (blobs_many), in one vectorised pass instead of one per ask."""
+        todo: dict = {}
+        with self._lock:
+            for f in frames:
+                k = (id(f.segmentation), id(f.depth))
+                if k not in self._cache:
+                    todo.setdefault(np.shape(f.segmentation), {})[k] = f
+        for group in todo.values():
+            fs = list(group.values())
+            found = blobs_many(np.stack([f.segmentation for f in fs]), np.stack([f.depth for f in fs]), *self.codes)
+            with self._lock:
+                for (k, f), blobs_of in zip(group.items(), found):
+                    self._remember(k, f, blobs_of)
+
+    def _remember(self, k, frame, found: dict) -> dict:
+        mine = {c: b for c, b in found.items() if b.pixels >= self.min_pixels}
+        self._cache[k] = (frame.segmentation, frame.depth, mine)  # under the lock
+        while len(self._cache) > self.CACHE_FRAMES:
+            self._cache.popitem(last=False)
+        return mine
+
     def _blobs(self, frame) -> dict:
         """The frame's blobs by semantic code, found once per frame: each call gets its own copies
         of the views but the same arrays, and blobs are a function of the arrays alone (the entry
@@ -199,12 +234,8 @@ class Perceiver:
                 self._cache.move_to_end(k)
                 return hit[2]
         found = blobs(frame.segmentation, frame.depth, *self.codes)
-        mine = {c: b for c, b in found.items() if b.pixels >= self.min_pixels}
         with self._lock:
-            self._cache[k] = (frame.segmentation, frame.depth, mine)
-            while len(self._cache) > self.CACHE_FRAMES:
-                self._cache.popitem(last=False)
-        return mine
+            return self._remember(k, frame, found)
 
     def detect(self, frame, code: int) -> Blob | None:
         """The blob this frame's viewer takes for the target: the target's own, a look-alike's, or

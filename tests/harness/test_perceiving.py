@@ -175,3 +175,25 @@ def test_blobs_match_a_pixel_by_pixel_count():
             assert (b.pixels, b.row, b.col, b.rows, b.cols) == (len(rows), rows.mean(), cols.mean(),
                                                                 (rows.min(), rows.max()), (cols.min(), cols.max()))
             assert (b.near, b.depth) == (d.min(), np.median(d))
+
+
+def test_blobs_of_many_frames_at_once_are_each_frames_own():
+    from harness.reasoners.perception import blobs, blobs_many
+    rng = np.random.default_rng(5)
+    seg = rng.integers(-1, 6, (9, 7, 5)).astype(np.int16)
+    seg[4] = -1  # a frame with no blob among others
+    depth = np.round(rng.random(seg.shape) * 6, 1).astype(np.float32)
+    assert blobs_many(seg, depth, 0, 2) == [blobs(s, d, 0, 2) for s, d in zip(seg, depth)]
+    assert blobs_many(seg, depth, 0, 2)[4] == {}
+
+
+def test_prepared_frames_are_judged_as_unprepared_ones(monkeypatch):
+    import harness.reasoners.perception as P
+    frames = [_frame(R, [(SOFA, (4 + R, 26), (2, 38 - 3 * R), 0.8 + 0.4 * R), (CHAIR, (10, 14), (30, 33), 2.0)])
+              for R in range(4)]
+    asks = [("goal_status", {"goal": _goal("red sofa")}, frames[:k]) for k in range(1, 5)]
+    plain = [_ask(PerceivingReasoner(skill=0.5, seed=2), *a) for a in asks]
+    r = PerceivingReasoner(skill=0.5, seed=2)
+    r.prepare(frames)
+    monkeypatch.setattr(P, "blobs", lambda *a: pytest.fail("a prepared frame's blobs were found again"))
+    assert [_ask(r, *a) for a in asks] == plain
