@@ -40,10 +40,11 @@ class Followers:
             if p is None:  # no base in this batch (or following off): the child runs beside its shadow
                 continue
             src = items[p]
-            same = (src.digest == it.shadow and src.instance["id"] == it.instance["id"] and src.seed == it.seed
+            same = (it.shadow in (None, src.digest) and src.instance["id"] == it.instance["id"] and src.seed == it.seed
                     and src.repeat == it.repeat and src.reasoner is it.reasoner and src.options == it.options)
             if not same:
-                raise ValueError(f"{it.key}: its base {it.base} is not its shadow parent on the same draw")
+                raise ValueError(f"{it.key}: its base {it.base} is not its shadow parent (or, unshadowed, a rollout) "
+                                 "on the same draw")
             if src.base:
                 raise ValueError(f"{it.key}: its base {it.base} follows another rollout itself")
             self.base[b] = p
@@ -114,11 +115,13 @@ def can_follow(world, env_config, rendered) -> bool:
             and not (rendered is not None and rendered.wanted))
 
 
-def with_bases(items: list, names: list) -> tuple[list, list]:
+def with_bases(items: list, names: list, follow: dict | None = None) -> tuple[list, list]:
     """Each shadowed child's base (``Item.base``): the batch's rollout of its parent on the same
     draw, where the parent is scored in the batch anyway (a rollout added for the children alone
     costs a parent's physics, which children that act from their first boundaries never repay).
-    A base follows nothing itself. Items (and their ``names``) are reordered so that each base's
+    An unshadowed item whose name ``follow`` maps to a digest ({name: digest}) gets that
+    revision's rollout on its draw (a selected harness on the Initial Harness's, say). A base
+    follows nothing itself. Items (and their ``names``) are reordered so that each base's
     children come right after it: a batch cut into parts (``max_batch``) keeps them together."""
     from dataclasses import replace
 
@@ -127,7 +130,8 @@ def with_bases(items: list, names: list) -> tuple[list, list]:
     rollout_of = {draw(it, it.digest): k for k, it in enumerate(items)}
     items, is_base, group = list(items), set(), list(range(len(items)))
     for k, it in enumerate(items):
-        p = rollout_of.get(draw(it, it.shadow)) if it.shadow else None
+        target = it.shadow or (follow or {}).get(names[k])
+        p = rollout_of.get(draw(it, target)) if target and target != it.digest else None
         if p is not None and k not in is_base and items[p].base is None:
             items[k] = replace(it, base=items[p].key)
             is_base.add(p)

@@ -243,7 +243,8 @@ def _score_test(restarts, bests, args, base, key=None, budget=None) -> None:
                 reasoners[name] = reasoner
     if cands:
         run.score(cands, outs, label=f"test split: {len(cands)} distinct harnesses and baselines",
-                  seeds=seeds, repeats=repeats, reasoners=reasoners)
+                  seeds=seeds, repeats=repeats, reasoners=reasoners,
+                  follow={t: "t00" for t in cands if t.startswith("t") and t != "t00"})  # t00: the Initial Harness
     for group in todo.values():
         first = group[0][0]
         for folder, _, draws in group[1:]:  # the same source and draws: the same rollouts, draw for draw

@@ -45,7 +45,7 @@ class Run:
     def score(self, candidates: dict, outs: dict | None = None, show_progress: bool = True,
               label: str = "", seeds: dict | None = None, reasoners: dict | None = None,
               repeats: dict | None = None, shadows: dict | None = None, instances: dict | None = None,
-              shadow_records: dict | None = None) -> dict:
+              shadow_records: dict | None = None, follow: dict | None = None) -> dict:
         """Score several harness revisions ({name: path}) in ONE batch; each gets its own results
         (and, where outs[name] is set, results.json + evidence/ there). ``seeds``, ``reasoners`` and
         ``repeats`` ({name: ...}) override the config's for some candidates, so that candidates of
@@ -54,7 +54,9 @@ class Run:
         candidate's observations, and records where their decisions first differ in each outcome's
         ``divergence`` (adahvla_jax.attribution); ``shadow_records`` ({name: a run folder holding
         the parent's own rollouts}) replays those, where they are on the candidate's draws, instead
-        of stepping the parent again (attribution.recorded). ``instances`` ({name: ids}) scores a candidate
+        of stepping the parent again (attribution.recorded). ``follow`` ({name: another candidate's
+        name}) lets a candidate without a shadow follow the other's rollouts on the same draws
+        (adahvla_jax.follow: the outcomes are the same, the physics only where they differ). ``instances`` ({name: ids}) scores a candidate
         on those instances of the split only (a race's stage). On the C engine a batch holds at most
         ``RolloutConfig.max_batch`` rollouts (default: the world's ``max_batch``; every instance steps its
         own model copy); a larger one runs as parts one after another."""
@@ -93,7 +95,7 @@ class Run:
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
         elif reuse:  # children follow their parents' rollouts in the batch
             from adahvla_jax.follow import with_bases
-            items, names = with_bases(items, names)
+            items, names = with_bases(items, names, {n: digests[o] for n, o in (follow or {}).items() if o in digests})
         from harness.call_log import attach_call_log
         calls = attach_call_log(self.reasoner, [outs.get(n) for n in candidates])  # LLM reasoners only
         dirs = [outs.get(n) for n in names]

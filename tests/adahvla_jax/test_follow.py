@@ -100,6 +100,31 @@ def test_a_base_is_the_parents_own_rollout_on_the_same_draw():
     for share in shares_of(out, 2):  # a child and its base in one local process
         keys = {out[k].key for k in share}
         assert all(out[k].base in keys for k in share if out[k].base)
+    unshadowed = [_item("s/a", "S", "a"), _item("i/a", "I", "a"), _item("s/b", "S", "b")]
+    by = {it.key: it for it in with_bases(unshadowed, ["s", "i", "s"], {"s": "I"})[0]}
+    assert (by["s/a"].base, by["i/a"].base, by["s/b"].base) == ("i/a", None, None)  # named: followed where it is
+
+
+def test_a_selected_harness_follows_the_initial_harness_without_a_shadow(tmp_path):
+    parent = REVISIONS / "initial_nav.py"
+    kids = _children(parent.read_text(), "confirm_stop: int = 2", "confirm_stop: int = 1")
+    paths = {"initial": parent, **{k: tmp_path / f"{k}.py" for k in ("same", "knob")}}
+    for k in ("same", "knob"):
+        paths[k].write_text(kids[k])
+    runs = {}
+    for follow in (False, True):
+        cfg = EvalConfig(env=EnvConfig(suite="navila-lh"), split="adapt", limit=6,
+                         rollout=RolloutConfig(repeats=1, local_processes=1, follow=follow))
+        outs = {k: tmp_path / str(follow) / k for k in paths}
+        runs[follow] = outs, build_run(cfg).score(paths, outs, show_progress=False,
+                                                  follow={"same": "initial", "knob": "initial"})
+    _same(runs[True][1], runs[False][1], runs[True][0], runs[False][0])
+    per = runs[True][1]["same"]["per_instance"]
+    assert all(o["divergence"] is None and o["decisions"] - 1 <= o["followed"] for o in per)  # no shadow, no physics
+    knob, initial = (runs[True][1][k]["per_instance"] for k in ("knob", "initial"))
+    stops = {o["instance_id"]: o["decisions"] for o in initial}
+    assert any(k["decisions"] != stops[k["instance_id"]] for k in knob)  # it stops elsewhere ...
+    assert all(k["followed"] == k["decisions"] - 1 for k in knob)  # ... woken there, by its own stop
 
 
 def test_a_parents_recorded_rollout_is_replayed_as_the_shadow(tmp_path, monkeypatch):
