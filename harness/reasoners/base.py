@@ -39,6 +39,9 @@ class ReasonerBackend(Protocol):
     def answer(self, kind: str, payload: dict, frames: list[FrameView], key: str,
                truth: dict | None = None) -> dict: ...
 
+    # Optional: ``prepare(frames: list[FrameView]) -> None``, given each boundary's new views before
+    # any ask about them (work shared over the batch; it must change no answer).
+
 
 def is_privileged(backend: Any) -> bool:
     return bool(getattr(backend, "privileged", False))
