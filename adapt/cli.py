@@ -55,6 +55,10 @@ def build_parser():
     ap.add_argument("--test-seeds", type=parse_seeds, default=(), metavar="S,S,...",
                     help="seeds of the held-out table (selected, Initial, Single VLA, ceiling), each at "
                          "--test-repeats (default: --seed)")
+    ap.add_argument("--design", action="store_true",
+                    help="design mode: search and race on the adaptation split only; no held-out rollout is run "
+                         "and no test figure is written or printed (tune with it; freeze the design; then run "
+                         "without it once)")
     ap.add_argument("--report-test-repeats", type=int, default=0,
                     help="held-out repeats for every other candidate, for the report's SR-per-candidate plot "
                          "(default 0: only the table's rows are tested)")
@@ -138,6 +142,8 @@ def run(args, key: str | None = None, budget=None) -> dict:
     timer = PhaseTimer()
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if args.design and args.report_test_repeats:
+        raise ValueError("--report-test-repeats needs the held-out test, which --design leaves out")
     if args.report_test_repeats > args.test_repeats:
         raise ValueError(f"--report-test-repeats {args.report_test_repeats} exceeds --test-repeats "
                          f"{args.test_repeats}: the per-candidate curve reuses the table's draws")
@@ -165,6 +171,8 @@ def run(args, key: str | None = None, budget=None) -> dict:
                                 log=(lambda msg, k=k: print(f"[r{k}] {msg.strip()}" if args.restarts > 1 else msg,
                                                             flush=True)), timer=timer))
     bests = run_restarts(restarts, lambda msg: print(msg, flush=True))
+    if args.design:
+        return _design_selection(args, restarts, bests, timer)
     with timer.phase("test rollouts (held-out split)"):
         _score_test(restarts, bests, args, base, key, budget)
     selected = []
@@ -193,6 +201,31 @@ def run(args, key: str | None = None, budget=None) -> dict:
         timer.save(out / "timings.json")
         write_report(out)
     timer.save(out / "timings.json")
+    return top
+
+
+def _design_selection(args, restarts, bests, timer) -> dict:
+    """--design: each restart's choice with its adaptation figures and race only; nothing held out
+    is rolled out, written or printed."""
+    from adapt.report import write_report
+    from harness.llm import summarize_calls
+    selected = []
+    for k, (restart, best) in enumerate(zip(restarts, bests)):
+        doc = {"restart": k, "seed": args.seed + k, "candidate": best["index"], "source": str(restart.source_path(best)),
+               "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
+               "adapt_success_rate": best["adapt"]["success_rate"], "adapt": best["adapt"],
+               "race": best.get("race", []), "wall_seconds": round(timer.to_json()["wall_s"], 1),
+               "agent_calls": summarize_calls(restart.rdir / "calls.jsonl")}
+        atomic_write(restart.rdir / "selected.json", json.dumps(doc, indent=1))
+        print(f"restart {k}: selected c{best['index']:02d} {doc['revision_chain']}: adaptation SR "
+              f"{best['adapt']['success_rate']:.3f} (design mode: no held-out test)", flush=True)
+        selected.append(doc)
+    top = {"design": True, "split": "adapt", "suite": args.suite, "restarts": selected}
+    atomic_write(args.out / "selected.json", json.dumps(top, indent=1))
+    with timer.phase("report (paths plot, figures, html)"):
+        timer.save(args.out / "timings.json")
+        write_report(args.out)
+    timer.save(args.out / "timings.json")
     return top
 
 
@@ -426,6 +459,7 @@ def _main(ap, args) -> int:
     except (ValueError, FileNotFoundError, ImportError, AttributeError, ReasonerFatal) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    print_reference(top["reference"], len(top["restarts"]))
+    if "reference" in top:
+        print_reference(top["reference"], len(top["restarts"]))
     print(f"report: {args.out / 'report.html'}")
     return 0

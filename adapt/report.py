@@ -110,7 +110,8 @@ def _ablation_rows(out: Path):
             s = json.loads(sel.read_text())
         except (ValueError, KeyError):
             continue
-        if theirs.get("suite") != mine.get("suite") or theirs.get("budget") != mine.get("budget"):
+        if (theirs.get("suite") != mine.get("suite") or theirs.get("budget") != mine.get("budget")
+                or s.get("design")):  # a design run has no test figure to compare
             continue
         graphs = [json.loads(g.read_text()) for g in sorted(d.glob("restart_*/graph.json"))]
         evaluated = sum(sum(n["status"] == "evaluated" for n in g["nodes"]) for g in graphs)
@@ -218,16 +219,19 @@ def write_report(out: Path) -> Path:
     graphs = [draw_graph(r) for r in _restarts(out)]
     sel = json.loads((out / "selected.json").read_text())
     traj = out / "trajectories.png"
-    parts = [f"<h1>AdaHVLA adaptation: {html.escape(str(sel.get('suite')))}</h1>",
-             f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} %</b>"
-             + (f" ± {sel['success_rate_sd'] * 100:.1f} (SD over {len(sel['restarts'])} restarts)"
-                if len(sel["restarts"]) > 1 else " (one restart; its interval is in the table below)") + ".</p>",
+    design = bool(sel.get("design"))
+    headline = ("<p>Design run (--design): the adaptation split only; nothing held out was rolled out.</p>" if design
+                else f"<p>Adapted harness, held-out test SR: <b>{sel['success_rate'] * 100:.1f} %</b>"
+                + (f" ± {sel['success_rate_sd'] * 100:.1f} (SD over {len(sel['restarts'])} restarts)"
+                   if len(sel["restarts"]) > 1 else " (one restart; its interval is in the table below)") + ".</p>")
+    parts = [f"<h1>AdaHVLA adaptation: {html.escape(str(sel.get('suite')))}</h1>", headline,
              "<table border=1 cellpadding=4><tr><th>restart</th><th>selected</th><th>revisions</th>"
-             "<th>adapt SR</th><th>test SR</th></tr>"]
+             f"<th>adapt SR</th>{'' if design else '<th>test SR</th>'}</tr>"]
     for r in sel["restarts"]:
         parts.append(f"<tr><td>{r['restart']}</td><td>c{r['candidate']:02d}</td>"
                      f"<td>{html.escape(' + '.join(r['revision_chain']) or 'initial')}</td>"
-                     f"<td>{r['adapt_success_rate'] * 100:.1f}</td><td>{r['success_rate'] * 100:.1f}</td></tr>")
+                     f"<td>{r['adapt_success_rate'] * 100:.1f}</td>"
+                     + ("" if design else f"<td>{r['success_rate'] * 100:.1f}</td>") + "</tr>")
     parts.append("</table>")
     parts += _reference_table(sel.get("reference"))
     rows = _ablation_rows(out)

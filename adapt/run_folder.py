@@ -25,7 +25,9 @@ def where_it_resumes(out: Path) -> str:
         scored = sum(1 for n in nodes if n.get("adapt"))
         state = "done" if doc.get("done") else f"{len(nodes)} candidate(s), {scored} scored"
         parts.append(f"{g.parent.name}: {state}")
-    tested = "test rows scored" if (out / "selected.json").exists() else "no test yet"
+    sel = out / "selected.json"
+    tested = ("selected (a design run: no test)" if sel.exists() and json.loads(sel.read_text()).get("design")
+              else "test rows scored" if sel.exists() else "no test yet")
     return f"resuming {out}: " + ("; ".join(parts) or "no candidate yet") + f"; {tested}"
 
 

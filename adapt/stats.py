@@ -19,6 +19,8 @@ from adahvla_jax.stats import (DrawMismatch, bootstrap_sr, check_same_draws, ind
 def adapted(run: Path) -> dict:
     """{instance: {draw: success}} of an adapt run folder's selected harnesses, pooled over restarts."""
     found = []
+    if (run / "selected.json").is_file() and json.loads((run / "selected.json").read_text()).get("design"):
+        raise FileNotFoundError(f"{run} is a design run (--design): it holds no held-out rollouts")
     for sel in sorted(run.glob("restart_*/selected.json")):
         c = json.loads(sel.read_text())["candidate"]
         found.append(rows(json.loads((sel.parent / "test" / f"c{c:02d}" / "results.json").read_text())["per_instance"]))

@@ -329,3 +329,17 @@ def test_a_child_that_never_acted_does_not_count_against_the_budget(tmp_path, in
         assert not g[2]["revision"].startswith("unused") and g[2]["assessment"]["n_triggered"] > 0
     else:
         assert all(never_acted(n) for n in g[1:])  # only budget - 1 free: the restart ends
+
+
+def test_a_design_run_rolls_out_nothing_held_out(tmp_path):
+    out = tmp_path / "design"
+    p = subprocess.run(_adapt_cmd(out, budget=2) + ["--design"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr
+    sel = json.loads((out / "selected.json").read_text())
+    assert sel["design"] and sel["split"] == "adapt" and "reference" not in sel and "success_rate" not in sel
+    assert all("test" not in r and r["adapt"]["n"] > 0 for r in sel["restarts"])
+    assert not (out / "restart_0" / "test").exists() and not (out / "baselines").exists()
+    assert "held-out" not in p.stdout.replace("no held-out test", "") and "Design run" in (out / "report.html").read_text()
+    refused = subprocess.run(_adapt_cmd(tmp_path / "x") + ["--design", "--report-test-repeats", "1"],
+                             capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert refused.returncode == 2 and "--design" in refused.stderr
