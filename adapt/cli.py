@@ -137,7 +137,7 @@ def run(args, key: str | None = None, budget=None) -> dict:
     from adapt.memory import AdaptationMemory
     from adapt.report import write_report
     from adapt.timing import PhaseTimer
-    from harness.llm import TokenBudget, share_budget, summarize_calls
+    from harness.llm import TokenBudget, share_budget
     budget = budget or TokenBudget(None)
     timer = PhaseTimer()
     out = args.out
@@ -179,12 +179,9 @@ def run(args, key: str | None = None, budget=None) -> dict:
     for k, (restart, best) in enumerate(zip(restarts, bests)):
         rdir = restart.rdir
         res = json.loads((rdir / "test" / f"c{best['index']:02d}" / "results.json").read_text())
-        doc = {"restart": k, "seed": args.seed + k, "candidate": best["index"], "source": str(restart.source_path(best)),
-               "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
-               "adapt_success_rate": best["adapt"]["success_rate"], "success_rate": res["success_rate"],
+        doc = {**_choice(args, k, restart, best, timer), "success_rate": res["success_rate"],
                "success_rate_sd": res["success_rate_sd"], "test": {k2: res[k2] for k2 in (
-                   *res["metrics"][1:], "n_rollouts", "n_failed")},
-               "wall_seconds": round(timer.to_json()["wall_s"], 1), "agent_calls": summarize_calls(rdir / "calls.jsonl")}
+                   *res["metrics"][1:], "n_rollouts", "n_failed")}}
         atomic_write(rdir / "selected.json", json.dumps(doc, indent=1))
         print(f"restart {k}: selected c{best['index']:02d} {doc['revision_chain']}: test SR {res['success_rate']:.3f}",
               flush=True)
@@ -204,18 +201,22 @@ def run(args, key: str | None = None, budget=None) -> dict:
     return top
 
 
+def _choice(args, k: int, restart, best: dict, timer) -> dict:
+    """What selected.json says of a restart's choice, held-out figures aside."""
+    from harness.llm import summarize_calls
+    return {"restart": k, "seed": args.seed + k, "candidate": best["index"], "source": str(restart.source_path(best)),
+            "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
+            "adapt_success_rate": best["adapt"]["success_rate"], "wall_seconds": round(timer.to_json()["wall_s"], 1),
+            "agent_calls": summarize_calls(restart.rdir / "calls.jsonl")}
+
+
 def _design_selection(args, restarts, bests, timer) -> dict:
     """--design: each restart's choice with its adaptation figures and race only; nothing held out
     is rolled out, written or printed."""
     from adapt.report import write_report
-    from harness.llm import summarize_calls
     selected = []
     for k, (restart, best) in enumerate(zip(restarts, bests)):
-        doc = {"restart": k, "seed": args.seed + k, "candidate": best["index"], "source": str(restart.source_path(best)),
-               "revision_chain": [n["revision"] for n in reversed(restart.graph.lineage(best)) if n["revision"]],
-               "adapt_success_rate": best["adapt"]["success_rate"], "adapt": best["adapt"],
-               "race": best.get("race", []), "wall_seconds": round(timer.to_json()["wall_s"], 1),
-               "agent_calls": summarize_calls(restart.rdir / "calls.jsonl")}
+        doc = {**_choice(args, k, restart, best, timer), "adapt": best["adapt"], "race": best.get("race", [])}
         atomic_write(restart.rdir / "selected.json", json.dumps(doc, indent=1))
         print(f"restart {k}: selected c{best['index']:02d} {doc['revision_chain']}: adaptation SR "
               f"{best['adapt']['success_rate']:.3f} (design mode: no held-out test)", flush=True)
