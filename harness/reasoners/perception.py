@@ -74,15 +74,13 @@ def blobs_many(seg: np.ndarray, depth: np.ndarray, min_code: int, occluders: int
     rows, cols = px // W, px % W
     mid = starts + (n - 1) // 2  # the median: the middle depth, or the mean of the middle two
     median = np.where(n % 2 == 1, d[mid], (d[mid] + d[np.minimum(mid + 1, len(px) - 1)]) / np.float32(2))
-    sums = {k: np.add.reduceat(v, starts) for k, v in
-            (("row", rows), ("col", cols), ("cut", cut[frame, rows, cols]), ("edge", edge[frame, rows, cols]))}
-    lo = {k: np.minimum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
-    hi = {k: np.maximum.reduceat(v, starts) for k, v in (("row", rows), ("col", cols))}
-    for k, s in enumerate(starts):
-        out[frame[s]][int(code[s])] = Blob(
-            int(code[s]), int(n[k]), float(sums["row"][k] / n[k]), float(sums["col"][k] / n[k]),
-            (int(lo["col"][k]), int(hi["col"][k])), (int(lo["row"][k]), int(hi["row"][k])),
-            float(d[s]), float(median[k]), int(sums["cut"][k]) / max(int(sums["edge"][k]), 1), W)
+    per_blob = (frame[starts], code[starts], n, np.add.reduceat(rows, starts) / n, np.add.reduceat(cols, starts) / n,
+                np.minimum.reduceat(cols, starts), np.maximum.reduceat(cols, starts),
+                np.minimum.reduceat(rows, starts), np.maximum.reduceat(rows, starts), d[starts], median,
+                np.add.reduceat(cut[frame, rows, cols], starts) / np.maximum(np.add.reduceat(edge[frame, rows, cols], starts), 1))
+    # one conversion to Python numbers per array, not one per blob and field (this runs every boundary)
+    for f, c, k, row, col, c0, c1, r0, r1, near, med, occ in zip(*(a.tolist() for a in per_blob)):
+        out[f][c] = Blob(c, k, row, col, (c0, c1), (r0, r1), near, med, occ, W)
     return out
 
 
