@@ -68,7 +68,7 @@ def recorded(doc: dict) -> dict:
     what the parent asked and decided there is what a shadow stepped on the child's observations
     would ask and decide (rollouts do not depend on what shares their batch): the shadow need not
     be stepped again."""
-    out: dict = {"end": f"{doc['outcome']['status']}: {doc['outcome']['reason']}".rstrip(": ")}
+    out: dict = {"end": f"{doc['outcome']['status']}: {doc['outcome']['reason']}".rstrip(": "), "key": doc["key"]}
     for rec in doc["records"]:
         if "handoff" in rec:
             h = {k: rec["handoff"][k] for k in WORLD_FIELDS + REPORTED_FIELDS}

@@ -74,6 +74,10 @@ class RolloutConfig:
     # the same outcomes, less physics and fewer harness steps. False: every child is rolled out in
     # full beside a shadow stepped for it
     follow: bool = True
+    # C engine, with evidence: each rollout's row of the batch recorded at every boundary beside its
+    # evidence (rows/), so that a child scored in a later batch replays it up to its first divergence
+    # (adahvla_jax.replay); about 0.5 kB a boundary. Adaptation records its adaptation rollouts
+    record_rows: bool = False
 
     def draws(self) -> list[tuple[int, int]]:
         """Every rollout's (seed, repeat) per instance, in batch order."""

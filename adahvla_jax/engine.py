@@ -24,6 +24,7 @@ import numpy as np
 from adahvla_jax.attribution import SHADOW, Shadows
 from adahvla_jax.evidence import EvidenceLog
 from adahvla_jax.follow import Followers, can_follow, fork_rows
+from adahvla_jax.replay import Replays, RowLog
 from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
 from envs_mjx.render.cameras import REASONER_SIZE
 from executors.base import Context
@@ -61,6 +62,7 @@ class Item:
     shadow: str | None = None  # a parent revision's digest, stepped beside it (adahvla_jax.attribution)
     base: str | None = None  # the key of this batch's rollout of that parent on the same draw: followed (adahvla_jax.follow)
     shadow_record: dict | None = None  # that parent's own rollout on this draw, recorded: the shadow (attribution.recorded)
+    replay: str | None = None  # that rollout's recorded rows (a file): replayed until it decides otherwise (adahvla_jax.replay)
 
 
 @dataclass
@@ -190,7 +192,11 @@ class Batch:
         self.evidence_render = render if evidence is not None and kind == "rendered" else None
         if rendered is not None:  # boundary states are kept only where something will be drawn from them
             rendered.wanted = self.evidence_render is not None or any(wants_rendered_frames(b) for b in backends)
-        self.follow = Followers(items, getattr(config, "follow", True) and can_follow(self.world, env_config, rendered))
+        forkable = can_follow(self.world, env_config, rendered)
+        self.follow = Followers(items, getattr(config, "follow", True) and forkable)
+        self.replay = Replays(items, self.world, self.carry, getattr(config, "follow", True) and forkable, self.follow.base)
+        self.rows = (RowLog(items, evidence.dirs) if evidence is not None and forkable
+                     and getattr(config, "record_rows", False) else None)
         self.shadows = Shadows(items, {c: items[p].key for c, p in self.follow.base.items()})
         self.serve = Reasoners(backends, self.frames, truth, [draw_key(it) for it in items],
                                {**{it.key: b for b, it in enumerate(items)},
@@ -199,6 +205,7 @@ class Batch:
         n = B + len(self.pads)
         self.active = np.arange(n) < B
         self.active[list(self.follow.base)] = False  # dormant: stepped only once they wake
+        self.active[list(self.replay.rows)] = False  # replaying: likewise
         self.declared = np.zeros(B, bool)
         self.prev_query: list[str | None] = [None] * B
         self.state: dict = {}
@@ -208,7 +215,15 @@ class Batch:
         self.pool = HarnessPool(revisions, decision_timeout_s=config.decision_timeout_s,
                                 memory_mb=config.harness_memory_mb, sandbox=config.sandbox, concurrency=config.harness_concurrency)
         self._pending = None
+        if self.rows is not None:
+            self.rows.capture(self.world, self.carry, self.sources(self.active, self.follow.base,
+                                                                  {c: self.replay.blob(c, 0) for c in self.replay.rows}))
         self.timing["build (world, batch, initial state)"] += time.perf_counter() - t0
+
+    def sources(self, active, followers: dict, replayed: dict) -> dict:
+        """Each running row's recorded blob (RowLog.capture): its own row (the ``active`` ones),
+        its base's ({child: base}), or the blob it replays ({row: blob})."""
+        return {**{b: None for b in np.flatnonzero(active[:self.B])}, **followers, **replayed}
 
     @contextmanager
     def clock(self, part: str):
@@ -256,10 +271,11 @@ class Batch:
         """Every live instance's Handoff at boundary R; False when no instance is left running."""
         t, n = R * self.world.dt, len(self.active)
         live = np.flatnonzero(self.active)
+        seen = np.flatnonzero(self.active | np.isin(np.arange(n), list(self.replay.rows)))  # replaying rows see their own
         with self.clock("frames (boundary views)"):
-            views = self.world.views(R, t, live)
+            views = self.world.views(R, t, seen)
         steps, observed = [], {}
-        for b in live:
+        for b in seen:
             self.frames[b][R] = views[b]
             it = self.items[b]
             observed[b] = self.world.observation(b, views[b])
@@ -276,12 +292,13 @@ class Batch:
         if self.serve.fatal is not None:
             raise self.serve.fatal
         asks, self.serve.asked = self.serve.asked, {}
-        shown = {b: views[b].rgb for b in live}  # the evidence's frames
+        shown = {b: views[b].rgb for b in seen}  # the evidence's frames
         if self.evidence_render is not None:
             with self.clock("evidence"):
                 shown.update(zip(live, self.evidence_render([(b, R) for b in live], EVIDENCE_SIZE)))
         shown.update({c: shown[p] for c, p in following.items()})
         self.wake(self.follow.wakes(results, self.items))  # they decide otherwise now: from here on their own
+        self.resume(R, self.replay.wakes(R, results, self.items))
         queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
         for b, it in enumerate(self.items):
             text = self.prev_query[b] or ""
@@ -302,12 +319,16 @@ class Batch:
                         self.active[b] = False
                         self.shadows.stop(b)
                         self.outcomes[b].status = "completed"
+                    if self.rows is not None:
+                        self.rows.decided(b, R, h)
                     text = h["query"]
                     refresh[b], n_frames[b] = h["refresh"], h["vla_frames"]
                     new_query[b] = text != self.prev_query[b]
                     self.prev_query[b] = text
-            elif b in self.follow.base:  # dormant: it decided as its base did
-                p, h = self.follow.base[b], results[it.key].handoff
+            elif b in self.follow.base or b in self.replay.rows:  # dormant: it decided as its base (or record) did
+                p, h = self.follow.base.get(b, b), results[it.key].handoff
+                if self.rows is not None:
+                    self.rows.decided(b, R, h)
                 self.state[it.key] = results[it.key].state
                 self.outcomes[b].decisions = self.outcomes[b].followed = R + 1
                 self.shadows.compare(b, R, h, results, asks)
@@ -319,15 +340,19 @@ class Batch:
         queries += [self.encode("")] * len(self.pads)
         query = {k: np.stack([q[k] for q in queries]) for k in queries[0]}
         self._pending = (query, Context(refresh=refresh, new_query=new_query, n_frames=n_frames))
-        return bool(self.active.any())
+        return bool(self.active.any()) or bool(self.replay.rows)
 
     def advance(self, R: int) -> None:
         """Run the segment from boundary R to R+1 for the instances still running."""
         t, dt = R * self.world.dt, self.world.dt
         query, ctx = self._pending
         was_active = self.active.copy()
-        with self.clock("first segment (compile + run)" if R == 0 else "segments"):
-            self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
+        followers, replaying = dict(self.follow.base), list(self.replay.rows)
+        if was_active.any():
+            with self.clock("first segment (compile + run)" if R == 0 else "segments"):
+                self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
+        else:  # every running row replays a record: no segment to run
+            finite, records = np.zeros(len(was_active), bool), {}
         # a world whose segment checks the executor's output names the instances it failed
         fault = getattr(self.world, "executor_fault", None)
         broken = getattr(self.executor, "fault_reason", None)  # a policy faulty for every instance (its output)
@@ -355,6 +380,33 @@ class Batch:
         self.carry = fork_rows(self.world, self.carry, ended)
         for p, c in ended:
             self.fail(c, self.outcomes[p].status, self.outcomes[p].reason)
+        replayed = {c: self.replayed(c, R, t + dt) for c in replaying}
+        if self.rows is not None:
+            with self.clock("rows (recorded, replayed)"):
+                self.rows.capture(self.world, self.carry, self.sources(was_active, followers, replayed), records,
+                                  {b: (self.outcomes[b].status, self.outcomes[b].reason)
+                                   for b in np.flatnonzero(was_active[:self.B]) if self.outcomes[b].status != "running"})
+
+    def replayed(self, c: int, R: int, end_time: float) -> bytes:
+        """Replaying row c after segment R: its world row, sim time and evidence the record's; it
+        ends where the recorded rollout ended. Returns the record's blob."""
+        with self.clock("rows (recorded, replayed)"):
+            blob, seg, end = self.replay.advance(self.world, c, R)
+        if seg is not None:
+            self.outcomes[c].sim_seconds = end_time
+            if self.evidence is not None:
+                with self.clock("evidence"):
+                    self.evidence.segment(c, R, *seg)
+        if end is not None:
+            self.fail(c, *end)
+        return blob
+
+    def resume(self, R: int, rows: list[int]) -> None:
+        """Replaying rows that decide otherwise at R: the recorded carry rows restored, they run."""
+        if rows:
+            with self.clock("rows (recorded, replayed)"):
+                self.carry = self.replay.restore(self.world, self.carry, rows, R)
+            self.active[rows] = True
 
     def wake(self, pairs: list[tuple[int, int]]) -> None:
         """(base, child) rows: the base's row copied into the child's, which runs from here on."""
@@ -365,10 +417,12 @@ class Batch:
 
     def running(self) -> int:
         """Rollouts not yet ended: the live ones and the dormant children that follow them."""
-        return int(self.active.sum()) + len(self.follow.base)
+        return int(self.active.sum()) + len(self.follow.base) + len(self.replay.rows)
 
     def finish(self) -> list[Outcome]:
         self.wake(self.follow.release())  # their bases reached the decision limit: so do they
+        self.active[list(self.replay.rows)] = True  # likewise their records (the world rows are theirs)
+        self.replay.rows.clear()
         for b in np.flatnonzero(self.active[:self.B]):
             self.fail(b, "timeout", f"decision limit of {self.max_decisions} reached")
         self.pool.close()
@@ -379,6 +433,9 @@ class Batch:
             if self.evidence is not None:
                 with self.clock("evidence"):
                     self.evidence.outcome(b, o.to_json(), path)
+            if self.rows is not None:
+                with self.clock("rows (recorded, replayed)"):
+                    self.rows.write(b)
         return self.outcomes
 
     def close(self) -> None:

@@ -296,7 +296,8 @@ def score_round(restarts: list[Restart], log=print) -> None:
         shutil.rmtree(r.adapt_dir(n), ignore_errors=True)
         n.pop("race", None)
     first = restarts[0]
-    cfg = replace(first.eval_cfg, split="adapt", rollout=replace(first.eval_cfg.rollout, repeats=first.acfg.repeats))
+    cfg = replace(first.eval_cfg, split="adapt",  # rows recorded: a later child replays its parent's (adahvla_jax.replay)
+                  rollout=replace(first.eval_cfg.rollout, repeats=first.acfg.repeats, record_rows=True))
     run = build_run(cfg, reasoner=first.agents.reasoner)
     pool = run.instance_ids()
     sizes = stages(len(pool), first.acfg.race)
@@ -355,4 +356,8 @@ def run_restarts(restarts: list[Restart], log=print) -> list[dict]:
         live = [r for r in live if r.wants_more() and r.propose()]
         if not live:
             break
+    from adahvla_jax.replay import ROWS
+    for r in restarts:  # the recorded rows served the race's children: the run folder keeps the evidence
+        for n in r.graph.nodes:
+            shutil.rmtree(r.adapt_dir(n) / ROWS, ignore_errors=True)
     return [r.finish() for r in restarts]

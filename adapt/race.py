@@ -66,6 +66,11 @@ def merge_stage(stage_dir: Path, into: Path) -> dict:
     (into / "evidence").mkdir(parents=True, exist_ok=True)
     for f in (stage_dir / "evidence").glob("*.msgpack"):
         f.replace(into / "evidence" / f.name)
+    from adahvla_jax.replay import ROWS, SUFFIX
+    if (stage_dir / ROWS).is_dir():  # the recorded rows a later child replays (adahvla_jax.replay)
+        (into / ROWS).mkdir(parents=True, exist_ok=True)
+        for f in (stage_dir / ROWS).glob(f"*{SUFFIX}"):
+            f.replace(into / ROWS / f.name)
     merged = {**new, **summarize([Outcome(**o) for o in per], new["repeats"], get_world(new["world"]).metric_keys())}
     write_json(old_f, merged)
     shutil.rmtree(stage_dir, ignore_errors=True)

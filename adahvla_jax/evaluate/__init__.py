@@ -88,8 +88,10 @@ class Run:
                     records = loaded[where] = loaded.get(where) or recorded_rollouts(*where)
             for seed, r in candidate_rollout(cfg.rollout, name, seeds, repeats).draws():
                 for iid in instances.get(name, self.instance_ids()):
+                    rec = records.get((iid, seed, r))
                     items.append(Item(f"{name}/{digest[:12]}/{iid}/s{seed}/r{r}", digest, by_id[iid], r, options,
-                                      seed, reasoners.get(name), shadow, shadow_record=records.get((iid, seed, r))))
+                                      seed, reasoners.get(name), shadow, shadow_record=rec,
+                                      replay=recorded_rows(shadow_records.get(name), rec)))
                     names.append(name)
         if cfg.processes > 1:  # multi-host: each process runs its share on its own local devices
             items, names = items[cfg.process::cfg.processes], names[cfg.process::cfg.processes]
@@ -153,6 +155,13 @@ class Run:
         if cfg.processes > 1:
             out = _merge_processes(self, outs, out)
         return out
+
+
+def recorded_rows(folder, record: dict | None) -> str | None:
+    """The recorded rows of a parent's rollout in its run folder (adahvla_jax.replay), if written."""
+    from adahvla_jax.replay import rows_file
+    f = rows_file(Path(folder) / "evidence", record["key"]) if record else None
+    return str(f) if f is not None and f.is_file() else None
 
 
 def candidate_rollout(rollout, name: str, seeds: dict, repeats: dict):

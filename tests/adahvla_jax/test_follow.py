@@ -152,3 +152,34 @@ def test_a_parents_recorded_rollout_is_replayed_as_the_shadow(tmp_path, monkeypa
     on = runs[True][1]
     divs = [o["divergence"] for o in on["asks"]["per_instance"]]
     assert any(d and "asks" in d["diff"] for d in divs)  # the recorded asks are compared too
+
+
+@pytest.mark.parametrize("suite,parent,knob,other,limit", [
+    ("navila-lh", "initial_nav.py", "confirm_stop: int = 2", "confirm_stop: int = 1", 6),
+    ("arena-lh-l1", "initial_arm.py", "max_retries: int = 3", "max_retries: int = 1", 4)])
+def test_a_child_scored_after_its_parent_replays_its_recorded_rows(tmp_path, suite, parent, knob, other, limit):
+    import msgpack
+
+    from adahvla_jax.replay import load
+    parent = REVISIONS / parent
+    cfg = EvalConfig(env=EnvConfig(suite=suite), split="adapt", limit=limit,
+                     rollout=RolloutConfig(repeats=1, local_processes=1, record_rows=True))
+    build_run(cfg).score({"parent": parent}, {"parent": tmp_path / "parent"}, show_progress=False)
+    files = sorted((tmp_path / "parent" / "rows").glob("*.rows"))
+    assert len(files) == limit
+    # one record of another draw under this draw's name: refused (the first row is not the child's), stepped in full
+    wrong = load(files[1])
+    wrong.update({k: load(files[0])[k] for k in ("instance", "key")})
+    files[0].write_bytes(msgpack.packb(wrong, use_bin_type=True))
+    refused = load(files[0])["instance"]
+    src, ret = parent.read_text(), '    return Handoff(query="" if stop else s.query, state=s, stop=stop, refresh=refresh,'
+    assert src.count(ret) == 1
+    kids = {**_children(src, knob, other),  # refreshes the VLA's buffer at R_3: it runs on from the restored row
+            "refresh": src.replace(ret, "    refresh = refresh or obs.request_id == 3\n" + ret)}
+    runs = _on_and_off(tmp_path, suite, parent, kids, limit, records=tmp_path / "parent")
+    per = {k: [o for o in runs[True][1][k]["per_instance"] if o["instance_id"] != refused] for k in kids}
+    assert all(o["followed"] == 0 for k in kids for o in runs[True][1][k]["per_instance"] if o["instance_id"] == refused)
+    assert all(o["decisions"] - 1 <= o["followed"] for o in per["same"])  # replayed: stepped at most once, to stop
+    assert any(o["divergence"] for o in per["knob"])
+    assert sum(o["followed"] == 3 and o["decisions"] > 5 for o in per["refresh"]) >= 2  # (where the parent did not refresh there)
+    assert all(o["followed"] == 5 and "R_5" in o["reason"] for o in per["breaks"])
