@@ -440,6 +440,8 @@ class Batch:
 
     def close(self) -> None:
         self.pool.close()
+        if self.rows is not None:
+            self.rows.close()
         self.world.close()
 
 

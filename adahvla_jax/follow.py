@@ -12,7 +12,8 @@ physics and executor state, boundary frame, the world's per-row bookkeeping (``P
 copied into the child's, and the child goes on as any other rollout. A child that never acts costs
 no physics; one that acts late, only what is left of its rollout. Every rollout comes out bit for
 bit as the child's alone (a row's arithmetic does not depend on what shares the batch:
-engine.padding), which the tests check in both worlds.
+engine.padding), which the tests check in both worlds. A child scored in a later batch than its
+parent's rollout replays that rollout's recorded rows instead (adahvla_jax.replay).
 
 Only the C engine saves anything (MJX steps every row of the batch anyway), and only where nothing
 is drawn later from a boundary's stored state (rendered evidence frames, a VLM sent rendered

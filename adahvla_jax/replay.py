@@ -27,7 +27,6 @@ import os
 import zlib
 from pathlib import Path
 
-import jax
 import msgpack
 import numpy as np
 
@@ -56,12 +55,33 @@ def _ext(code, data):
     return msgpack.ExtType(code, data)
 
 
-def pack(obj) -> bytes:
-    return zlib.compress(msgpack.packb(obj, default=_default, use_bin_type=True), 1)
+def pack(carry_rows: list, rest: dict) -> tuple[bytes, bytes]:
+    """One row, uncompressed (a snapshot: the world goes on updating its rows in place): its carry
+    leaves' bytes back to back (their dtypes and shapes: ``layout``) and the rest."""
+    return (b"".join(np.ascontiguousarray(x).tobytes() for x in carry_rows),
+            msgpack.packb(rest, default=_default, use_bin_type=True))
 
 
-def unpack(blob: bytes):
-    return msgpack.unpackb(zlib.decompress(blob), ext_hook=_ext, raw=False, strict_map_key=False)
+def compress(raw: bytes, rest: bytes) -> bytes:
+    return zlib.compress(msgpack.packb([raw, rest], use_bin_type=True), 1)
+
+
+def unpack(blob: bytes, layout: list) -> dict:
+    """A packed row: {"carry": [its leaves' rows], "world", "segment", "end"}."""
+    raw, rest = msgpack.unpackb(zlib.decompress(blob), raw=False)
+    rest = msgpack.unpackb(rest, ext_hook=_ext, raw=False, strict_map_key=False)
+    carry, at = [], 0
+    for dtype, shape in layout:
+        dt = np.dtype(dtype)
+        count = int(np.prod(shape, dtype=np.int64))
+        carry.append(np.frombuffer(raw, dt, count, at).reshape(shape))
+        at += count * dt.itemsize
+    return {**rest, "carry": carry}
+
+
+def layout(world, carry) -> list:
+    """Each batched carry leaf's dtype and row shape: what a packed row's bytes are."""
+    return [[x.dtype.str, list(x.shape[1:])] for x in _batched(carry, len(world.instances))]
 
 
 def rows_file(evidence_dir: Path, key: str) -> Path:
@@ -70,6 +90,7 @@ def rows_file(evidence_dir: Path, key: str) -> Path:
 
 
 def _batched(carry, n: int) -> list:
+    import jax
     return [x for x in jax.tree_util.tree_leaves(carry) if getattr(x, "ndim", 0) and x.shape[0] == n]
 
 
@@ -79,10 +100,13 @@ class RowLog:
     rollout ends."""
 
     def __init__(self, items, dirs):
+        from concurrent.futures import ThreadPoolExecutor
         self.items, self.dirs = items, list(dirs)
+        self.packer = ThreadPoolExecutor(1, thread_name_prefix="rows")  # zlib lets go of the GIL: off the boundary's path
         self.blobs: list[list] = [[] for _ in items]
         self.decisions: list[dict] = [{} for _ in items]
         self.lens: list[dict] = [{} for _ in items]  # b -> {list attribute: its length at the last blob}
+        self.layout: list | None = None
 
     def _row(self, world, leaves, shared: dict, b: int, segment, end) -> bytes:
         per = {}
@@ -96,16 +120,17 @@ class RowLog:
                 per[name], self.lens[b][name] = [start, v[start:]], len(v)
             else:
                 per[name] = v
-        return pack({"carry": [x[b] for x in leaves], "world": per, "segment": segment, "end": end})
+        return self.packer.submit(compress, *pack([x[b] for x in leaves], {"world": per, "segment": segment, "end": end}))
 
     def capture(self, world, carry, sources: dict, segments: dict | None = None, ends: dict | None = None) -> None:
-        """Every running row's blob at this boundary. ``sources``: row -> None (its own row), an
-        int (a base row it follows: the base's blob) or bytes (a replayed blob); ``segments``: the
+        """Every running row's blob at this boundary (packed in a thread). ``sources``: row -> None
+        (its own row), an int (a base row it follows: the base's blob) or bytes (a replayed blob); ``segments``: the
         world's evidence of the segment just run, ``ends``: (status, reason) of rows it ended."""
         segments, ends = segments or {}, ends or {}
         raw = _batched(carry, len(world.instances))
         shared = {name: j for name in world.PER_ROW for j, x in enumerate(raw) if getattr(world, name) is x}
         leaves = [np.asarray(x) for x in raw]
+        self.layout = self.layout or layout(world, carry)
         own: dict = {}
         for b, src in sorted(sources.items(), key=lambda kv: kv[1] is not None):  # own rows first
             if src is None or isinstance(src, (int, np.integer)):
@@ -129,11 +154,15 @@ class RowLog:
         f = rows_file(self.dirs[b], it.key)
         f.parent.mkdir(parents=True, exist_ok=True)
         doc = {"key": it.key, "digest": it.digest, "instance": it.instance["id"], "seed": it.seed,
-               "repeat": it.repeat, "decisions": self.decisions[b], "rows": self.blobs[b]}
+               "repeat": it.repeat, "layout": self.layout, "decisions": self.decisions[b],
+               "rows": [x if isinstance(x, bytes) else x.result() for x in self.blobs[b]]}
         tmp = f.with_name(f.name + ".tmp")
         tmp.write_bytes(msgpack.packb(doc, use_bin_type=True, strict_types=False))
         os.replace(tmp, f)
         self.blobs[b], self.decisions[b] = [], {}
+
+    def close(self) -> None:
+        self.packer.shutdown(wait=False, cancel_futures=True)
 
 
 def load(path) -> dict:
@@ -148,17 +177,17 @@ class Replays:
         self.refused: list[int] = []  # rows whose record was not their draw's
         if not enabled:
             return
-        leaves = None
+        leaves, self.layout = None, layout(world, carry)
         for b, it in enumerate(items):
             if not getattr(it, "replay", None) or b in skip:
                 continue
             rec = load(it.replay)
             if leaves is None:
                 leaves = [np.asarray(x) for x in _batched(carry, len(world.instances))]
-            first = unpack(rec["rows"][0]) if rec.get("rows") else None
+            first = unpack(rec["rows"][0], self.layout) if rec.get("layout") == self.layout and rec.get("rows") else None
             draw = (rec.get("digest"), rec.get("instance"), rec.get("seed"), rec.get("repeat"))
-            if (first is None or any(R >= len(rec["rows"]) for R in rec.get("decisions", {})) or draw != (it.shadow, it.instance["id"], it.seed, it.repeat)
-                    or len(first["carry"]) != len(leaves)
+            if (first is None or draw != (it.shadow, it.instance["id"], it.seed, it.repeat)
+                    or any(R >= len(rec["rows"]) for R in rec.get("decisions", {}))
                     or not all(np.array_equal(x[b], y) for x, y in zip(leaves, first["carry"]))):
                 self.refused.append(b)
                 continue
@@ -201,30 +230,33 @@ class Replays:
         """The recorded carry rows at boundary R put into ``rows``; they no longer replay."""
         if not rows:
             return carry
-        recs = [unpack(self.blob(b, R))["carry"] for b in rows]
+        recs = [unpack(self.blob(b, R), self.layout)["carry"] for b in rows]
         for b in rows:
             del self.rows[b]
-        n, idx, k = len(world.instances), np.array(rows), iter(range(10 ** 9))
-
-        def leaf(x):
-            if getattr(x, "ndim", 0) == 0 or x.shape[0] != n:
-                return x
-            j = next(k)
-            vals = np.stack([r[j] for r in recs])
-            if isinstance(x, np.ndarray):
-                x = x if x.flags.writeable else x.copy()
-                x[idx] = vals
-                return x
-            return x.at[idx].set(vals)
-        return jax.tree_util.tree_map(leaf, carry)
+        import jax
+        n, idx = len(world.instances), np.array(rows)
+        leaves, tree = jax.tree_util.tree_flatten(carry)
+        out, j = [], 0
+        for x in leaves:  # the batched ones, in _batched's order
+            if getattr(x, "ndim", 0) and x.shape[0] == n:
+                vals = np.stack([r[j] for r in recs])
+                j += 1
+                if isinstance(x, np.ndarray):
+                    x = x if x.flags.writeable else x.copy()
+                    x[idx] = vals
+                else:
+                    x = x.at[idx].set(vals)
+            out.append(x)
+        return jax.tree_util.tree_unflatten(tree, out)
 
     def advance(self, world, b: int, R: int):
-        """After segment R: the world row of replaying row ``b`` set to the record's; returns its
-        (segment evidence or None, (status, reason) where the recorded rollout ended there or None)."""
+        """After segment R: the world row of replaying row ``b`` set to the record's; returns the
+        record's blob there, its segment evidence (None where the segment failed) and (status,
+        reason) where the recorded rollout ended there (else None; then it no longer replays)."""
         blob = self.blob(b, R + 1)
         if blob is None:
             raise RuntimeError(f"row {b}'s record ends before the state after segment R_{R}")
-        row = unpack(blob)
+        row = unpack(blob, self.layout)
         self._set_world(world, b, row)
         seg, end = row["segment"], row["end"]
         if end is not None:
