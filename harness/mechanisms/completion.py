@@ -28,6 +28,35 @@ class TrustVlaStop(_Unit):
                         goal_index=plan.index)
 
 
+class TrustVlaWhenUnseen(_Unit):
+    """The VLA reports its skill done (stopped, not failed) while the reasoner cannot see the goal's
+    target at all (hidden by the arm parked in front of it, or inside something): nothing seen
+    speaks against the VLA, so after ``unseen_boundaries`` such boundaries its stop stands instead
+    of another retry: advance an intermediate goal, declare on the last. A target seen and judged
+    undone is left to the base harness."""
+
+    NAME, FAMILY, PLAN = "completion.trust_vla_when_unseen", "completion", True
+    NEEDS = ("failed",)
+    PARAMS = {"unseen_boundaries": 1}
+
+    def after(self, mem, b, h):
+        status = b.status or {}
+        blind = (b.stopped() and not (b.obs.executor_feedback or {}).get("failed")
+                 and not status.get("reached") and status.get("visible") is False)
+        if not self.ready(b) or h.stop or h.progress != "hold" or not blind:
+            mem["n"] = 0
+            return h
+        mem["n"] = mem.get("n", 0) + 1
+        if mem["n"] < self.unseen_boundaries:
+            return h
+        mem["n"], plan = 0, b.plan()
+        if plan.last():
+            return self.log(h, stop=True, query="", progress="complete")
+        plan.advance(b.R)
+        return self.log(h, query=plan.instruction(), refresh=True, progress="advance", mode="execute",
+                        goal_index=plan.index)
+
+
 class AgreeBeforeStop(_Unit):
     """A stop the base harness declares stands only if the reasoner also finds the task complete
     when shown the latest frame alone, a second view of the same question; otherwise hold."""

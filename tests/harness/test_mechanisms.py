@@ -208,3 +208,25 @@ def test_keep_confirmed_when_unseen_undoes_a_rollback_only_to_a_goal_out_of_view
     else:  # out of view: what was confirmed stands, and the task is declared complete
         assert tagged and hs[1].stop and hs[1].progress == "complete"
     assert (hs[0].query, hs[0].progress, hs[0].goal_index) == (base[0].query, base[0].progress, base[0].goal_index)
+
+
+def _arm_stopped(failed=False):
+    def obs(k):
+        o = _arm_obs(k)
+        return Observation(o.request_id, o.time, o.frame, {**o.executor_feedback, "stopped": True, "failed": failed},
+                           o.proprioception)
+    return obs
+
+
+@pytest.mark.parametrize("visible,failed", [(False, False), (True, False), (False, True)])
+def test_trust_vla_when_unseen_accepts_a_done_skill_only_where_the_target_cannot_be_seen(visible, failed):
+    src = _composed(["completion.trust_vla_when_unseen"], "initial_arm.py")
+    hs = _run(src, Scripted([], visible), 4, obs=_arm_stopped(failed))
+    base = _run((REVISIONS / "initial_arm.py").read_text(), Scripted([], visible), 4, obs=_arm_stopped(failed))
+    tagged = [k for k, h in enumerate(hs) if "completion.trust_vla_when_unseen" in h.mechanisms]
+    if visible or failed:  # the target seen undone, or the skill failed: the base harness decides (it retries)
+        assert not tagged and [(h.query, h.goal_index, h.stop) for h in hs] == [(h.query, h.goal_index, h.stop) for h in base]
+        assert any(h.mode == "recover" for h in base)
+    else:  # blind to the target while the VLA reports its skill done: goal 0 advanced, then the task declared
+        assert tagged[:2] == [0, 1] and hs[0].progress == "advance" and hs[0].goal_index == 1 and hs[0].refresh
+        assert hs[1].stop and hs[1].progress == "complete"
