@@ -25,7 +25,6 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from adahvla_jax.evaluate import executor_name
-from adahvla_jax.replay import ROWS
 from adapt.assess import compare
 from adapt.graph import RevisionGraph
 from adapt.memory import AdaptationMemory
@@ -161,6 +160,7 @@ class Restart:
             race = (n.get("race") or [{}])[-1].get("call")
             n["assessment"]["race"] = race
             n["active"] = (v == "supported" or cmp["newly_exposed_failure"]) and race not in ("worse", "futile")
+            from adahvla_jax.replay import ROWS
             if not n["active"]:  # never a parent: no child will replay its recorded rows (adahvla_jax.replay)
                 shutil.rmtree(self.adapt_dir(n) / ROWS, ignore_errors=True)
             self.memory.add({"id": str(self.adapt_dir(n).resolve()), "task": self.eval_cfg.env.suite,
@@ -359,6 +359,7 @@ def run_restarts(restarts: list[Restart], log=print) -> list[dict]:
         live = [r for r in live if r.wants_more() and r.propose()]
         if not live:
             break
+    from adahvla_jax.replay import ROWS
     for r in restarts:  # the recorded rows served the race's children: the run folder keeps the evidence
         for n in r.graph.nodes:
             shutil.rmtree(r.adapt_dir(n) / ROWS, ignore_errors=True)
