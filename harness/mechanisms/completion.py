@@ -3,22 +3,17 @@
 from harness.mechanisms.core import _ReasonerError, _Unit
 
 
-class TrustVlaStop(_Unit):
-    """Dead end on an unconfirmed goal: the VLA has stopped and view and proprioception have not
-    changed for ``stalled_boundaries`` boundaries while the reasoner still does not confirm the goal.
-    The VLA stops where its skill ends, which is evidence the reasoner cannot see (a target too
-    close or beside the camera); accept it: advance an intermediate goal, declare on the last."""
-
-    NAME, FAMILY, PLAN = "completion.trust_vla_stop", "completion", True
-    PARAMS = {"stalled_boundaries": 8}
+class _AcceptVlaStop(_Unit):
+    """Shared by the units that accept the VLA's stop: once ``evidence(b)`` has held at
+    ``boundaries()`` consecutive boundaries where the base harness holds, advance an intermediate
+    goal, declare on the last."""
 
     def after(self, mem, b, h):
-        if not self.ready(b) or h.stop or h.progress != "hold":
+        if not self.ready(b) or h.stop or h.progress != "hold" or not self.evidence(b):
             mem["n"] = 0
             return h
-        reached = bool((b.status or {}).get("reached"))
-        mem["n"] = mem.get("n", 0) + 1 if (b.stopped() and b.still(1) and not reached) else 0
-        if mem["n"] < self.stalled_boundaries:
+        mem["n"] = mem.get("n", 0) + 1
+        if mem["n"] < self.boundaries():
             return h
         mem["n"], plan = 0, b.plan()
         if plan.last():
@@ -28,7 +23,23 @@ class TrustVlaStop(_Unit):
                         goal_index=plan.index)
 
 
-class TrustVlaWhenUnseen(_Unit):
+class TrustVlaStop(_AcceptVlaStop):
+    """Dead end on an unconfirmed goal: the VLA has stopped and view and proprioception have not
+    changed for ``stalled_boundaries`` boundaries while the reasoner still does not confirm the goal.
+    The VLA stops where its skill ends, which is evidence the reasoner cannot see (a target too
+    close or beside the camera); accept it: advance an intermediate goal, declare on the last."""
+
+    NAME, FAMILY, PLAN = "completion.trust_vla_stop", "completion", True
+    PARAMS = {"stalled_boundaries": 8}
+
+    def evidence(self, b):
+        return b.stopped() and b.still(1) and not (b.status or {}).get("reached")
+
+    def boundaries(self):
+        return self.stalled_boundaries
+
+
+class TrustVlaWhenUnseen(_AcceptVlaStop):
     """The VLA reports its skill done (stopped, not failed) while the reasoner cannot see the goal's
     target at all (hidden by the arm parked in front of it, or inside something): nothing seen
     speaks against the VLA, so after ``unseen_boundaries`` such boundaries its stop stands instead
@@ -39,22 +50,13 @@ class TrustVlaWhenUnseen(_Unit):
     NEEDS = ("failed",)
     PARAMS = {"unseen_boundaries": 1}
 
-    def after(self, mem, b, h):
+    def evidence(self, b):
         status = b.status or {}
-        blind = (b.stopped() and not (b.obs.executor_feedback or {}).get("failed")
-                 and not status.get("reached") and status.get("visible") is False)
-        if not self.ready(b) or h.stop or h.progress != "hold" or not blind:
-            mem["n"] = 0
-            return h
-        mem["n"] = mem.get("n", 0) + 1
-        if mem["n"] < self.unseen_boundaries:
-            return h
-        mem["n"], plan = 0, b.plan()
-        if plan.last():
-            return self.log(h, stop=True, query="", progress="complete")
-        plan.advance(b.R)
-        return self.log(h, query=plan.instruction(), refresh=True, progress="advance", mode="execute",
-                        goal_index=plan.index)
+        return (b.stopped() and not (b.obs.executor_feedback or {}).get("failed")
+                and not status.get("reached") and status.get("visible") is False)
+
+    def boundaries(self):
+        return self.unseen_boundaries
 
 
 class AgreeBeforeStop(_Unit):
