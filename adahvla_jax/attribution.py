@@ -3,9 +3,12 @@
 A child scored with its parent as a *shadow*: at every boundary the parent harness revision is
 stepped too, on the child's own observation (the same frames, the same reasoner at the same draw),
 its state carried from its own previous decision. The parent is deterministic given what it
-observes, so the first boundary where the two differ -- in what they ask the reasoner (kind,
-frames, payload) or in the decision they hand off -- is where the child's change first acted
-(u = 1 from there), and what differs says which part of the harness the change moved. Before that boundary the child's world is, draw for draw, the parent's own rollout. The
+observes, so the first boundary where the two hand off another decision is where the child's
+change first acted (u = 1 from there), and what differs there (the decision, and the asks the
+reasoner got before it: kind, frames, payload) says which parts of the harness the change moved.
+Asking otherwise while deciding alike leaves the child's world the parent's, so the shadow goes
+on; a child that only ever asks otherwise acted where it first did. Before that boundary the
+child's world is, draw for draw, the parent's own rollout. The
 child's ``Handoff.mechanisms`` tags are kept beside it as explanation only: nothing here reads them
 to decide anything.
 """
@@ -36,18 +39,26 @@ def family(diff: dict, mode: str = "execute") -> str:
     return "task_plan+recovery"
 
 
+def families_list(moved: str | None) -> list:
+    return moved.split("+") if moved else []
+
+
 def families(moved: str | None) -> set:
-    return set(moved.split("+")) if moved else set()
+    return set(families_list(moved))
 
 
 def ask_family(parent: list, child: list) -> str:
     """The family of a difference in the asks of one boundary: another sequence of question kinds
     is the mechanism asking them (task_status: completion, goal_status: progress, plan: the task
-    plan); the same questions about other frames are context; the same frames, another payload
-    (another goal) progress."""
+    plan), except that asking a question both ask once more about other frames is another frame
+    selection (context); the same questions about other frames are context; the same frames,
+    another payload (another goal) progress."""
     kinds = lambda asks: [a[0] for a in asks]  # noqa: E731
     if kinds(parent) != kinds(child):
         extra = [k for k in dict.fromkeys(kinds(parent) + kinds(child)) if kinds(parent).count(k) != kinds(child).count(k)]
+        frames = lambda asks: {tuple(a[1]) for a in asks if a[0] == extra[0]}  # noqa: E731
+        if extra[0] in kinds(parent) and extra[0] in kinds(child) and frames(parent) != frames(child):
+            return "context"
         return {"task_status": "completion", "goal_status": "progress", "plan": "task_plan"}.get(extra[0], "context")
     if [a[1] for a in parent] != [a[1] for a in child]:
         return "context"
@@ -108,6 +119,7 @@ class Shadows:
         self.state: dict = {}
         self.live = set()
         self.divergence: dict = {}  # b -> the first divergence (or the shadow's own failure)
+        self.asked: dict = {}  # b -> the first boundary where only the asks differed
 
     def resets(self, tasks: dict) -> list:
         """Reset calls for the shadows stepped here ({b: Task} of the children)."""
@@ -150,23 +162,32 @@ class Shadows:
                 return
             self.state[b] = r.state
             parent, theirs = r.handoff, asks.get(self.keys[b], [])
-        diff = {k: [parent[k], child[k]] for k in WORLD_FIELDS if parent[k] != child[k]}
-        if diff or mine != theirs:
-            diff.update({k: [parent[k], child[k]] for k in REPORTED_FIELDS if parent[k] != child[k]})
-            if mine != theirs:  # the asks come first: they are what the decision was made from
-                diff["asks"] = [[a[:2] for a in theirs], [a[:2] for a in mine]]
-            self.live.discard(b)
-            self.divergence[b] = {"R": R, "diff": diff,
-                                  "family": ask_family(theirs, mine) if mine != theirs else family(diff, child["mode"]),
-                                  "child_tags": list(child.get("mechanisms", []))}  # explanation only
+        world = {k: [parent[k], child[k]] for k in WORLD_FIELDS if parent[k] != child[k]}
+        if not world and mine == theirs:
+            return
+        diff = {**world, **{k: [parent[k], child[k]] for k in REPORTED_FIELDS if parent[k] != child[k]}}
+        moved = family(diff, child["mode"]) if world else ""
+        if mine != theirs:  # the asks come first (what the decision was made from); where the
+            # decision differs too, both parts moved at this boundary
+            diff["asks"] = [[a[:2] for a in theirs], [a[:2] for a in mine]]
+            moved = "+".join(dict.fromkeys(ask_family(theirs, mine).split("+") + families_list(moved)))
+        found = {"R": R, "diff": diff, "family": moved,
+                 "child_tags": list(child.get("mechanisms", []))}  # explanation only
+        if not world:  # other asks, the same decision: the child's world is still the parent's, so
+            self.asked.setdefault(b, found)  # the shadow goes on; this counts only if nothing else differs
+            return
+        self.live.discard(b)
+        self.divergence[b] = found
 
     def stop(self, b: int) -> None:
         """The child ended (stopped, failed, out of time): no later boundary to compare."""
         self.live.discard(b)
 
     def outcome(self, b: int) -> dict | None:
-        """{"R", "diff", "family", "child_tags"} of the first divergence, {"R", "shadow_failed"}, or
-        {} for a shadowed child that never diverged; None for an item without a shadow."""
+        """{"R", "diff", "family", "child_tags"} of the first divergence (the first boundary where
+        the decisions differ; where they never do, the first where the asks did), {"R",
+        "shadow_failed"}, or {} for a shadowed child that never diverged; None for an item without
+        a shadow."""
         if b not in self.parent:
             return None
-        return self.divergence.get(b, {})
+        return self.divergence.get(b) or self.asked.get(b, {})

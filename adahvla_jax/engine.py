@@ -98,6 +98,7 @@ class Reasoners:
         self.frames, self.truth, self.keys, self.index, self.render = frames, truth, keys, index, render
         self.unavailable = [[0, ""] for _ in keys]  # per instance: failed asks, the last reason
         self.asked: dict = {}  # call key -> [(kind, frames, payload)]: recorded only for keys in `record`
+        self.replied: dict = {}  # call key -> [the reply's flags (reply_flags) or None], one per asked
         self.record: set = set()
         self.fatal: ReasonerFatal | None = None  # the backend cannot answer anyone (401, 404, the cap): stop the batch
         self._lock = threading.Lock()  # asks are served from a thread pool
@@ -112,9 +113,13 @@ class Reasoners:
         if missing:
             raise ValueError(f"no frames for request ids {missing}; known R_0..R_{max(store)}")
         views = [store[r] for r in refs[-12:]]
+        slot = None
         if key in self.record:  # what attribution compares (and the evidence keeps): kind, frames, payload digest
             with self._lock:
                 self.asked.setdefault(key, []).append((kind, list(refs), payload_digest(payload)))
+                slot = self.replied.setdefault(key, [])
+                slot.append(None)  # stays None where the ask fails
+                at = len(slot) - 1
         backend = self.backends[b]
         size = wants_rendered_frames(backend)
         if size is not None and self.render is not None:
@@ -135,7 +140,10 @@ class Reasoners:
                 self.unavailable[b][0] += 1
                 self.unavailable[b][1] = str(e)[:300]
             raise
-        return validate_reply(kind, reply)
+        reply = validate_reply(kind, reply)
+        if slot is not None:
+            slot[at] = reply_flags(reply)
+        return reply
 
     def prepare(self, views: dict) -> None:
         """Hand each backend that batches its perception (``prepare``) the boundary's new views of
@@ -292,11 +300,13 @@ class Batch:
         if self.serve.fatal is not None:
             raise self.serve.fatal
         asks, self.serve.asked = self.serve.asked, {}
+        replies, self.serve.replied = self.serve.replied, {}
         shown = {b: views[b].rgb for b in seen}  # the evidence's frames
         if self.evidence_render is not None:
             with self.clock("evidence"):
                 shown.update(zip(live, self.evidence_render([(b, R) for b in live], EVIDENCE_SIZE)))
         shown.update({c: shown[p] for c, p in following.items()})
+        observed.update({c: observed[p] for c, p in following.items()})  # what each row's harness saw
         self.wake(self.follow.wakes(results, self.items))  # they decide otherwise now: from here on their own
         self.resume(R, self.replay.wakes(R, results, self.items))
         queries, refresh, new_query, n_frames = [], np.zeros(n, bool), np.zeros(n, bool), np.ones(n, np.int32)
@@ -313,7 +323,8 @@ class Batch:
                     self.shadows.compare(b, R, h, results, asks)
                     if self.evidence is not None:
                         with self.clock("evidence"):
-                            self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h, asks.get(it.key))
+                            self.evidence.decision(b, R, t, self.world.pose_record(b), shown[b], h, asks.get(it.key),
+                                                  replies.get(it.key), observed[b].executor_feedback)
                     if h["stop"]:
                         self.declared[b] = True
                         self.active[b] = False
@@ -334,7 +345,8 @@ class Batch:
                 self.shadows.compare(b, R, h, results, asks)
                 if self.evidence is not None:
                     with self.clock("evidence"):
-                        self.evidence.decision(b, R, t, self.world.pose_record(p), shown[b], h, asks.get(it.key))
+                        self.evidence.decision(b, R, t, self.world.pose_record(p), shown[b], h, asks.get(it.key),
+                                              replies.get(it.key), observed[b].executor_feedback)
                 text = self.prev_query[b] = h["query"]
             queries.append(self.encode(text, it.digest))
         queries += [self.encode("")] * len(self.pads)
@@ -351,8 +363,10 @@ class Batch:
         if was_active.any():
             with self.clock("first segment (compile + run)" if R == 0 else "segments"):
                 self.carry, finite, records = self.world.run(self.carry, query, ctx, was_active)
-        else:  # every running row replays a record: no segment to run
+        else:  # every running row replays a record: no segment to run, so the world's arrays are
+            # still those the last boundary's views show; the records go into copies
             finite, records = np.zeros(len(was_active), bool), {}
+            self.replay.detach(self.world)
         # a world whose segment checks the executor's output names the instances it failed
         fault = getattr(self.world, "executor_fault", None)
         broken = getattr(self.executor, "fault_reason", None)  # a policy faulty for every instance (its output)
@@ -488,6 +502,14 @@ def padding(backend: str, B: int) -> int:
     if jax.default_backend() == "cpu":
         return 0
     return max(16, 1 << (B - 1).bit_length()) - B
+
+
+def reply_flags(reply: dict) -> dict:
+    """What the evidence keeps of a validated reply: its flags and direction, a plan's goal count
+    (not the free text, which the harness's own evidence string already carries)."""
+    if "goals" in reply:
+        return {"goals": len(reply["goals"])}
+    return {k: v for k, v in reply.items() if k != "evidence"}
 
 
 def payload_digest(payload: dict) -> str:

@@ -62,12 +62,18 @@ class EvidenceLog:
         self.items = items
         self.records = [dict() for _ in items]  # R_i -> record
 
-    def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict, asks: list | None = None) -> None:
+    def decision(self, b: int, R: int, t: float, pose, rgb, handoff: dict, asks: list | None = None,
+                 replies: list | None = None, feedback: dict | None = None) -> None:
         """``asks``: what the harness asked the reasoner at R, [(kind, frame ids, payload digest)] (the
-        recorded rollout a child's attribution replays: adahvla_jax.attribution.recorded)."""
+        recorded rollout a child's attribution replays: adahvla_jax.attribution.recorded);
+        ``replies``: each ask's reply flags (None where it failed); ``feedback``: the executor
+        feedback the harness observed at R (its true/false entries: stopped, failed, holding)."""
         rec = {"R": R, "t": round(float(t), 3), "pose": [float(x) for x in pose], "handoff": handoff}
         if asks:
             rec["asks"] = [[k, list(f), p] for k, f, p in asks]
+            rec["replies"] = list(replies or [None] * len(asks))
+        if feedback:
+            rec["feedback"] = {k: v for k, v in feedback.items() if isinstance(v, bool)}
         if self.frames:
             rgb = np.asarray(rgb)
             last = self._last.get(b)

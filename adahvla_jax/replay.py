@@ -199,6 +199,15 @@ class Replays:
         return rows[R] if R < len(rows) else None
 
     @staticmethod
+    def detach(world) -> None:
+        """New copies of the world's per-row arrays: a boundary's views hold rows of them, so a
+        record written where no segment made new ones would change frames already shown."""
+        for name in world.PER_ROW:
+            rows = getattr(world, name)
+            if isinstance(rows, np.ndarray):
+                setattr(world, name, rows.copy())
+
+    @staticmethod
     def _set_world(world, b: int, row: dict) -> None:
         for name in world.PER_ROW:
             rows, v = getattr(world, name), row["world"][name]

@@ -70,6 +70,10 @@ FAMILIES_OF = {
     "premature_stop": (("completion", "the task was declared complete while it was not"),
                        ("progress", "a goal counted as reached too early"),
                        ("context", "the completion check saw frames that made it look done")),
+    "unseen_stop": (("completion", "the VLA reported its skill done where the reasoner could not see the goal's "
+                                   "target, and the harness neither accepted the stop nor found a view of it"),
+                    ("progress", "the goal was held unconfirmed for want of a view, not for evidence against it"),
+                    ("context", "the reasoner was shown only frames where the target is hidden")),
     "lost_target": (("recovery", "the target stayed out of view through the corrections"),
                     ("task_plan", "the goal was kept although its target could not be found"),
                     ("context", "where the target went out of view was not shown to the reasoner")),
@@ -81,7 +85,7 @@ FAMILIES_OF = {
     "no_progress": (("progress", "the episode ran out of time without a specific pattern"),
                     ("recovery", "nothing corrected the run")),
 }
-_RUN = 6  # consecutive boundaries that make a pattern (4 for a disagreement)
+_RUN = 6  # consecutive boundaries that make a pattern (4 where the VLA stopped)
 
 
 def _longest(flags) -> tuple[int, int]:
@@ -94,10 +98,20 @@ def _longest(flags) -> tuple[int, int]:
     return best, end
 
 
+def _done_unseen(rec: dict) -> bool:
+    """At this boundary the executor reported its skill done (stopped, and not failed: only where
+    it reports failures) and every goal_status reply said the target is not in view."""
+    fb = rec.get("feedback") or {}
+    seen = [r.get("visible") for (kind, *_), r in zip(rec.get("asks", []), rec.get("replies", []))
+            if kind == "goal_status" and r]
+    return bool(fb.get("stopped")) and fb.get("failed") is False and bool(seen) and not any(seen)
+
+
 def failure_signatures(doc: dict) -> list[tuple[str, list]]:
     """The failure patterns one failed rollout's evidence shows (several may), each with the request
     ids where it shows; [] for a success. Read from the records: the harness's handoffs, the VLA's
-    actions and the recorded path, never from the instance's goals."""
+    actions, the executor feedback and reasoner replies the harness received, and the recorded
+    path, never from the instance's goals."""
     out = doc["outcome"]
     if out["metrics"].get("success") or out["status"] == "failed":
         return []
@@ -118,6 +132,11 @@ def failure_signatures(doc: dict) -> list[tuple[str, list]]:
     add("repeated_question", [k > 0 and answer[k] == answer[k - 1] and hold[k] for k in range(len(recs))])
     vla_stop = [bool(r.get("vla_actions")) and r["vla_actions"][-1] == "stop" for r in recs]
     add("disagreement", [v and h for v, h in zip(vla_stop, hold)], need=4)
+    # a done report overridden without a view: once is a pattern (the retry moves the arm, so
+    # it seldom repeats at consecutive boundaries)
+    unseen = [r["R"] for r, h in zip(recs, hold) if h and _done_unseen(r)]
+    if unseen:
+        found.append(("unseen_stop", unseen[-5:]))
     add("lost_target", [r["handoff"].get("mode") == "recover" and h for r, h in zip(recs, hold)])
     back = [r["R"] for r in recs if r["handoff"].get("progress") == "rollback"]
     m = out["metrics"]

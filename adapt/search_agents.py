@@ -69,17 +69,23 @@ def _units_named(name: str) -> set:
 def rank_structural(edits: list, families: list[dict], tried=frozenset(), assessed=()) -> list:
     """Structural edits (no parameter changes), best first, as (score, edit): the weight of the
     family hypotheses on the unit's family (the failed rollouts they would explain, as the value
-    ranking counts them), plus what this restart measured for edits naming the same unit (one
-    unit failing refutes no other of its family). Ties keep the space's order."""
+    ranking counts them), plus the weight of the failure patterns the unit it puts in (inserted,
+    swapped in or tuned) says it is written for (its ``ADDRESSES``: which of a family's behaviours
+    fits what the evidence shows), plus what this restart measured for edits naming the same unit
+    (one unit failing refutes no other of its family). Ties keep the space's order."""
+    from harness.mechanisms import UNITS
     learned = {}
     for r in assessed:
         for u in _units_named(r.get("revision") or ""):
             learned[u] = learned.get(u, 0.0) + _measured(r)
+    pattern = {h["signature"]: h["weight"] for h in families if not h.get("secondary")}
     out = []
     for k, e in enumerate(edits):
         if e.name in tried:
             continue
         s = sum(h["weight"] for h in families if h["mechanism"] == e.mechanism)
+        if e.tag in UNITS:
+            s += sum(pattern.get(sig, 0.0) for sig in UNITS[e.tag].ADDRESSES)
         sign = 1.0
         if e.name.startswith("-"):  # taking a unit out: its own measured gain counts against it
             s, sign = -0.5 * s, -1.0

@@ -56,6 +56,6 @@ def unit_source(name: str) -> str:
 
 def describe() -> list[dict]:
     """The library as the LLM agents' prompts list it."""
-    return [{"name": n, "family": c.FAMILY, "needs": list(c.NEEDS), "plan": c.PLAN,
+    return [{"name": n, "family": c.FAMILY, "needs": list(c.NEEDS), "plan": c.PLAN, "addresses": list(c.ADDRESSES),
              "params": dict(c.PARAMS), "choices": {k: list(v) for k, v in getattr(c, "CHOICES", {}).items()},
              "doc": " ".join((c.__doc__ or "").split())} for n, c in UNITS.items()]

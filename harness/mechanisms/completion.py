@@ -30,6 +30,7 @@ class TrustVlaStop(_AcceptVlaStop):
     close or beside the camera); accept it: advance an intermediate goal, declare on the last."""
 
     NAME, FAMILY, PLAN = "completion.trust_vla_stop", "completion", True
+    ADDRESSES = ('stall', 'disagreement')
     PARAMS = {"stalled_boundaries": 8}
 
     def evidence(self, b):
@@ -47,6 +48,7 @@ class TrustVlaWhenUnseen(_AcceptVlaStop):
     undone is left to the base harness."""
 
     NAME, FAMILY, PLAN = "completion.trust_vla_when_unseen", "completion", True
+    ADDRESSES = ('unseen_stop',)
     NEEDS = ("failed",)
     PARAMS = {"unseen_boundaries": 1}
 
@@ -64,6 +66,7 @@ class AgreeBeforeStop(_Unit):
     when shown the latest frame alone, a second view of the same question; otherwise hold."""
 
     NAME, FAMILY = "completion.agree_before_stop", "completion"
+    ADDRESSES = ('premature_stop',)
     PARAMS = {}
 
     def after(self, mem, b, h):
@@ -87,6 +90,7 @@ class KeepConfirmedWhenUnseen(_Unit):
     undone, so the task is declared complete instead of done again."""
 
     NAME, FAMILY, PLAN = "completion.keep_confirmed_when_unseen", "completion", True
+    ADDRESSES = ('rolled_back',)
     PARAMS = {}
 
     def after(self, mem, b, h):
@@ -107,6 +111,7 @@ class StopWhenVlaStops(_Unit):
     trusts the VLA completely (cheap; premature wherever the VLA stops short)."""
 
     NAME, FAMILY, PLAN = "completion.stop_when_vla_stops", "completion", True
+    ADDRESSES = ('disagreement',)
     PARAMS = {}
 
     def after(self, mem, b, h):

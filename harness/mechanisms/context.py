@@ -8,6 +8,7 @@ class AskAgainLatestOnly(_Unit):
     the latest frame alone: older frames can outvote what the robot sees now."""
 
     NAME, FAMILY = "context.ask_again_latest_only", "context"
+    ADDRESSES = ('repeated_question',)
     PARAMS = {}
 
     def ask(self, mem, b, kind, payload, ask):
@@ -28,6 +29,7 @@ class AskAgainWider(_Unit):
     ``extra`` boundaries' frames added: where it went out of view may still show where it lies."""
 
     NAME, FAMILY = "context.ask_again_wider", "context"
+    ADDRESSES = ('lost_target', 'unseen_stop')
     PARAMS = {"extra": 4}
 
     def ask(self, mem, b, kind, payload, ask):
@@ -52,6 +54,7 @@ class AgreementOverK(_Unit):
     goal whose passage only the approach frames show may never be confirmed."""
 
     NAME, FAMILY = "context.agreement_over_k", "context"
+    ADDRESSES = ('premature_stop',)
     PARAMS = {"k": 2}
 
     def ask(self, mem, b, kind, payload, ask):
@@ -74,6 +77,7 @@ class OtherCamera(_Unit):
     ``camera`` in the payload; the world spec says whether one does."""
 
     NAME, FAMILY = "context.other_camera", "context"
+    ADDRESSES = ('unseen_stop', 'lost_target')
     NEEDS = ("camera:wrist",)
     PARAMS = {"camera": "wrist"}
 

@@ -183,6 +183,7 @@ class _Unit:
     FAMILY = ""
     NEEDS = ()  # proprioception / executor-feedback keys it reads; without them it stays inert
     PLAN = False  # whether it edits the base harness's plan
+    ADDRESSES = ()  # the failure patterns (adapt.analysis) it is written for; documentation for the revision agent
 
     def __init__(self, **params):
         for k, v in params.items():

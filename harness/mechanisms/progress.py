@@ -9,6 +9,7 @@ class MovedSinceAdvance(_Unit):
     one was confirmed is more likely the old view than progress. Otherwise the advance is undone."""
 
     NAME, FAMILY, PLAN = "progress.moved_since_advance", "progress", True
+    ADDRESSES = ('premature_stop',)
     PARAMS = {"min_boundaries": 2}
 
     def after(self, mem, b, h):
@@ -30,6 +31,7 @@ class AdvanceOnVlaStop(_Unit):
     stopped with view and proprioception unchanged for ``stalled_boundaries`` boundaries."""
 
     NAME, FAMILY, PLAN = "progress.advance_on_vla_stop", "progress", True
+    ADDRESSES = ('disagreement', 'stall')
     PARAMS = {"stalled_boundaries": 3}
 
     def after(self, mem, b, h):
@@ -56,6 +58,7 @@ class ReuseRepeatedAnswer(_Unit):
     information is lost, since nothing the frames show has changed."""
 
     NAME, FAMILY = "progress.reuse_repeated_answer", "progress"
+    ADDRESSES = ('repeated_question',)
     PARAMS = {"after_repeats": 2}
 
     def ask(self, mem, b, kind, payload, ask):

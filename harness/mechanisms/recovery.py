@@ -44,6 +44,7 @@ class ScanInPlace(_Override):
     VLA that has stopped by what it takes for its target looks elsewhere; then resume."""
 
     NAME, FAMILY = "recovery.scan_in_place", "recovery"
+    ADDRESSES = ('stall',)
     NEEDS = ("odometry",)  # a mobile base that turns in place
     PARAMS = {"stalled_boundaries": 3, "scan_boundaries": 2, "max_tries": 2, "turn": "turn left"}
     CHOICES = {"turn": ("turn left", "turn right", "turn around")}
@@ -58,6 +59,7 @@ class StepBackAndLook(_Override):
     the target from further away; then resume."""
 
     NAME, FAMILY = "recovery.step_back_and_look", "recovery"
+    ADDRESSES = ('stall', 'lost_target')
     NEEDS = ("odometry",)
     PARAMS = {"stalled_boundaries": 3, "back_boundaries": 2, "look_boundaries": 2, "max_tries": 1}
 
@@ -73,6 +75,7 @@ class BacktrackToCheckpoint(_Unit):
     checkpoint (at most ``max_backtracks`` times per episode)."""
 
     NAME, FAMILY, PLAN = "recovery.backtrack_to_checkpoint", "recovery", True
+    ADDRESSES = ('lost_target',)
     PARAMS = {"lost_boundaries": 10, "max_backtracks": 2}
 
     def after(self, mem, b, h):

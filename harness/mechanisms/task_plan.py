@@ -9,6 +9,7 @@ class ReplanRemaining(_Unit):
     replace them (at most ``max_replans`` per episode)."""
 
     NAME, FAMILY, PLAN = "task_plan.replan_remaining", "task_plan", True
+    ADDRESSES = ('stall',)
     PARAMS = {"stalled_boundaries": 6, "max_replans": 1}
 
     def after(self, mem, b, h):
@@ -34,6 +35,7 @@ class SkipStuckGoal(_Unit):
     moves on: later goals may still be reached (and the completion check still judges the end)."""
 
     NAME, FAMILY, PLAN = "task_plan.skip_stuck_goal", "task_plan", True
+    ADDRESSES = ('stall',)
     PARAMS = {"max_boundaries": 25}
 
     def after(self, mem, b, h):

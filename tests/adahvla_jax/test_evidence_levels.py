@@ -68,3 +68,27 @@ def test_the_evidence_cli_errors_are_one_line(tmp_path, capsys, make, says):
     assert main([str(make(tmp_path)), "--out", str(tmp_path / "s.png")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error:") and says in err[0]
+
+
+def test_the_evidence_keeps_what_the_harness_was_told(tmp_path):
+    """Each ask's reply flags beside the ask (not its free text), and the executor's true/false
+    feedback the harness observed, at every decision: what the analysis reads the VLA's reports
+    and the reasoner's verdicts from."""
+    from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
+    from adahvla_jax.evaluate import evaluate
+    from adahvla_jax.worlds import register_world
+    register_world("tests.fake_world:WORLD")
+    cfg = EvalConfig(env=EnvConfig(suite="fake-lh", backend="mjx"), rollout=RolloutConfig(repeats=1, evidence="decisions"),
+                     limit=2)
+    evaluate(cfg, tmp_path, show_progress=False)
+    shapes = {"goal_status": {"reached", "visible", "direction"}, "task_status": {"complete"}, "plan": {"goals"}}
+    n = 0
+    for f in (tmp_path / "evidence").glob("*.msgpack"):
+        for rec in read(f)["records"]:
+            if "handoff" not in rec:
+                continue
+            assert all(isinstance(v, bool) for v in rec["feedback"].values()) and "stopped" in rec["feedback"]
+            for (kind, *_), reply in zip(rec.get("asks", []), rec.get("replies", []), strict=True):
+                assert set(reply) == shapes[kind]
+                n += 1
+    assert n > 0

@@ -4,6 +4,7 @@ out in full beside its shadow; and only the rows that woke were stepped."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
@@ -157,10 +158,12 @@ def test_a_parents_recorded_rollout_is_replayed_as_the_shadow(tmp_path, monkeypa
 @pytest.mark.parametrize("suite,parent,knob,other,limit", [
     ("navila-lh", "initial_nav.py", "confirm_stop: int = 2", "confirm_stop: int = 1", 6),
     ("arena-lh-l1", "initial_arm.py", "max_retries: int = 3", "max_retries: int = 1", 4)])
-def test_a_child_scored_after_its_parent_replays_its_recorded_rows(tmp_path, suite, parent, knob, other, limit):
+def test_a_child_scored_after_its_parent_replays_its_recorded_rows(tmp_path, monkeypatch, suite, parent, knob, other,
+                                                                   limit):
     import msgpack
 
     from adahvla_jax.replay import load
+    first, changed = _shown_frames_checked(monkeypatch)
     parent = REVISIONS / parent
     cfg = EvalConfig(env=EnvConfig(suite=suite), split="adapt", limit=limit,
                      rollout=RolloutConfig(repeats=1, local_processes=1, record_rows=True))
@@ -183,3 +186,39 @@ def test_a_child_scored_after_its_parent_replays_its_recorded_rows(tmp_path, sui
     assert any(o["divergence"] for o in per["knob"])
     assert sum(o["followed"] == 3 and o["decisions"] > 5 for o in per["refresh"]) >= 2  # (where the parent did not refresh there)
     assert all(o["followed"] == 5 and "R_5" in o["reason"] for o in per["breaks"])
+    assert first and not changed, changed[:3]
+
+
+def _shown_frames_checked(monkeypatch):
+    """Every frame a reasoner is shown stays the frame of its boundary (a record written into
+    arrays that earlier views hold would change them): (first hashes, changed (key, R)) filled
+    in as the asks come."""
+    from adahvla_jax.engine import Reasoners
+    first, changed, ask = {}, [], Reasoners.__call__
+
+    def checked(self, key, kind, payload):
+        for r in payload.get("frames", []):
+            v = self.frames[self.index[key]].get(r)
+            if v is not None:
+                h = hash(np.asarray(v.segmentation).tobytes() + np.asarray(v.depth).tobytes())
+                if first.setdefault((id(self), key, r), h) != h:
+                    changed.append((key, r))
+        return ask(self, key, kind, payload)
+    monkeypatch.setattr(Reasoners, "__call__", checked)
+    return first, changed
+
+
+def test_where_every_row_replays_the_frames_already_shown_stay_as_they_were(tmp_path, monkeypatch):
+    """A batch of replaying rows only runs no segment; the records it writes must not land in the
+    arrays the last boundary's views (and so the reasoner's history frames) still hold."""
+    parent = REVISIONS / "initial_arm.py"
+    cfg = EvalConfig(env=EnvConfig(suite="arena-lh-l1"), split="adapt", limit=3,
+                     rollout=RolloutConfig(repeats=1, local_processes=1, record_rows=True))
+    build_run(cfg).score({"parent": parent}, {"parent": tmp_path / "parent"}, show_progress=False)
+    first, changed = _shown_frames_checked(monkeypatch)
+    cfg = EvalConfig(env=EnvConfig(suite="arena-lh-l1"), split="adapt", limit=3,
+                     rollout=RolloutConfig(repeats=1, local_processes=1))
+    res = build_run(cfg).score({"same": parent}, {"same": tmp_path / "same"}, show_progress=False,
+                               shadows={"same": parent}, shadow_records={"same": tmp_path / "parent"})
+    assert all(o["decisions"] - 1 <= o["followed"] for o in res["same"]["per_instance"])  # all replayed
+    assert len(first) > 3 and not changed, changed[:3]

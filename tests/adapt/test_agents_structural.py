@@ -103,7 +103,9 @@ def test_structural_ranking_follows_the_families_and_what_was_measured():
     lost = [{"revision": f"+{top.name[1:]}", "verdict": "falsified", "targeted_effect": -6}]
     after = rank_structural(units, stall, assessed=lost)
     assert after[0][1].name != top.name and after[0][1].mechanism == "recovery"
-    assert next(s for s, e in after if e.name == top.name) < 0
+    mine = next(s for s, e in after if e.name == top.name)
+    assert mine < next(s for s, e in rank_structural(units, stall) if e.name == top.name) - 5
+    assert all(mine < s for s, e in after if e.mechanism == "recovery" and e.name.startswith("+") and e.name != top.name)
 
 
 def test_random_and_hill_draw_from_the_same_structural_space():
@@ -119,3 +121,37 @@ def test_random_and_hill_draw_from_the_same_structural_space():
     finally:
         B.space = space
     assert any(n.startswith("+") for n in drawn) and drawn <= {e.name for e in space(src)}
+
+
+def _unseen(doc, k, stopped=True, failed=False, visible=False):
+    doc["records"][k].update(feedback={"stopped": stopped, **({} if failed is None else {"failed": failed})},
+                             asks=[["goal_status", [k], "d"]],
+                             replies=[{"reached": False, "visible": visible, "direction": "unknown"}])
+
+
+@pytest.mark.parametrize("case,expected", [("done", True), ("failed", False), ("seen", False),
+                                           ("moving", False), ("no failure report", False)])
+def test_a_done_report_overridden_where_the_target_is_unseen_is_a_pattern(case, expected):
+    """The executor said its skill is done (stopped, not failed), every goal_status reply said the
+    target is not in view, and the harness held: the completion family's pattern, once enough."""
+    doc = _doc(stopped=False, moving=True, evidence="x")
+    _unseen(doc, 5, stopped=case != "moving", failed={"failed": True, "no failure report": None}.get(case, False),
+            visible=case == "seen")
+    sigs = dict(failure_signatures(doc))
+    assert ("unseen_stop" in sigs) == expected
+    if expected:
+        assert sigs["unseen_stop"] == [5]
+        assert FAMILIES_OF["unseen_stop"][0][0] == "completion"
+
+
+def test_within_a_family_the_unit_written_for_the_pattern_comes_first():
+    src = (REVISIONS / "initial_arm.py").read_text()
+    units = [e for e in space(src, offers=("ee", "gripper", "stopped", "failed", "skill", "holding"))
+             if not e.changes]
+    unseen = family_hypotheses({"failure_counts": {"unseen_stop": 4}, "failure_weights": {"unseen_stop": 4.0},
+                                "failure_refs": {}})
+    ranked = [e for _, e in rank_structural(units, unseen)]
+    assert ranked[0].name == "+completion.trust_vla_when_unseen"
+    completion = [e.name for e in ranked if e.mechanism == "completion"]
+    assert completion[0] == "+completion.trust_vla_when_unseen"
+    assert all(set(UNITS[n].ADDRESSES) <= set(FAMILIES_OF) for n in UNITS)  # every pattern a unit names exists

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from adahvla_jax.attribution import families
 from adahvla_jax.config import EnvConfig, EvalConfig, RolloutConfig
 from adahvla_jax.evaluate import build_run
 from adapt.assess import compare, verdict
@@ -57,3 +58,51 @@ def test_an_unchanged_behaviour_never_diverges_and_unshadowed_items_record_none(
     assert all(o["divergence"] is None for o in res["parent"]["per_instance"])
     cmp = compare(outs["parent"] / "evidence", outs["same"] / "evidence", COMPLETION)
     assert cmp["n_triggered"] == 0 and verdict(cmp) == "untested"
+
+
+def _shadowed(parent_handoff, parent_asks, later=None):
+    from types import SimpleNamespace
+
+    from adahvla_jax.attribution import Shadows
+    it = SimpleNamespace(key="c/i/s0/r0", shadow="p" * 64,
+                         shadow_record={0: (parent_handoff, parent_asks), **(later or {}), "end": ""})
+    sh = Shadows([it])
+    sh.on_reset({})
+    return sh, it.key
+
+
+@pytest.mark.parametrize("declares", [False, True])
+def test_where_asks_and_decision_both_differ_both_families_moved(declares):
+    """An extra goal_status ask is progress; if the decision at that boundary also differs (a
+    declare: completion), the divergence names both, so a completion claim is gated there."""
+    h = {"query": "q", "stop": False, "refresh": False, "vla_frames": 4, "goal_index": 0, "mode": "execute",
+         "progress": "rollback"}
+    asks = [("task_status", [3], "a")]
+    sh, key = _shadowed(h, asks)
+    child = {**h, "mechanisms": []}
+    if declares:
+        child.update(stop=True, query="", progress="complete")
+    sh.compare(0, 0, child, {}, {key: asks + [("goal_status", [3], "b")]})
+    moved = sh.outcome(0)["family"]
+    assert families(moved) == ({"progress", "completion"} if declares else {"progress"})
+    assert (0 in sh.live) != declares  # asked otherwise, decided alike: the shadow goes on
+
+
+def test_a_child_that_asks_otherwise_but_decides_alike_acted_where_it_first_decides_otherwise():
+    h = {"query": "q", "stop": False, "refresh": False, "vla_frames": 4, "goal_index": 0, "mode": "execute",
+         "progress": "hold"}
+    asks = [("goal_status", [0], "a")]
+    sh, key = _shadowed(h, asks, {1: (h, asks)})
+    sh.compare(0, 0, {**h, "mechanisms": []}, {}, {key: asks + [("goal_status", [0], "b")]})
+    sh.compare(0, 1, {**h, "query": "", "stop": True, "progress": "complete", "mechanisms": []}, {}, {key: asks})
+    div = sh.outcome(0)
+    assert div["R"] == 1 and div["family"] == "completion" and 0 not in sh.live
+
+
+def test_asking_a_question_again_about_other_frames_is_context():
+    from adahvla_jax.attribution import ask_family
+    gs = lambda *f: ("goal_status", list(f), "x")  # noqa: E731
+    assert ask_family([gs(1, 2)], [gs(1, 2), gs(3)]) == "context"  # the same question, another frame selection
+    assert ask_family([gs(3)], []) == "progress"  # a question left out
+    assert ask_family([gs(3)], [gs(3), ("task_status", [3], "y")]) == "completion"
+    assert ask_family([gs(3)], [gs(4)]) == "context"
