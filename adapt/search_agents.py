@@ -72,12 +72,16 @@ def rank_structural(edits: list, families: list[dict], tried=frozenset(), assess
     ranking counts them), plus the weight of the failure patterns the unit it puts in (inserted,
     swapped in or tuned) says it is written for (its ``ADDRESSES``: which of a family's behaviours
     fits what the evidence shows), plus what this restart measured for edits naming the same unit
-    (one unit failing refutes no other of its family). Ties keep the space's order."""
+    (one unit failing refutes no other of its family). A unit whose insertion this restart
+    falsified has had its claim on those failures tested: inserting it again (on another parent)
+    keeps only what was measured. Ties keep the space's order."""
     from harness.mechanisms import UNITS
-    learned = {}
+    learned, refuted = {}, set()
     for r in assessed:
         for u in _units_named(r.get("revision") or ""):
             learned[u] = learned.get(u, 0.0) + _measured(r)
+            if r.get("verdict") == "falsified" and (r.get("revision") or "").startswith("+"):
+                refuted.add(u)
     pattern = {h["signature"]: h["weight"] for h in families if not h.get("secondary")}
     out = []
     for k, e in enumerate(edits):
@@ -86,10 +90,16 @@ def rank_structural(edits: list, families: list[dict], tried=frozenset(), assess
         s = sum(h["weight"] for h in families if h["mechanism"] == e.mechanism)
         if e.tag in UNITS:
             s += sum(pattern.get(sig, 0.0) for sig in UNITS[e.tag].ADDRESSES)
+        if (e.name.startswith("+") or "->" in e.name) and e.tag in refuted:
+            s = 0.0
         sign = 1.0
         if e.name.startswith("-"):  # taking a unit out: its own measured gain counts against it
             s, sign = -0.5 * s, -1.0
-        s += sign * sum(learned.get(u, 0.0) for u in _units_named(e.name))
+        if "->" in e.name:  # a swap: the unit it puts in gains, the one it takes out loses what it measured
+            out_, in_ = e.name.split("->", 1)
+            s += learned.get(in_, 0.0) - learned.get(out_, 0.0)
+        else:
+            s += sign * sum(learned.get(u, 0.0) for u in _units_named(e.name))
         out.append((s, e.step, k, e))
     out.sort(key=lambda t: (-t[0], t[1], t[2]))
     return [(s, e) for s, _, _, e in out]

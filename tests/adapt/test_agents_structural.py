@@ -104,6 +104,7 @@ def test_structural_ranking_follows_the_families_and_what_was_measured():
     after = rank_structural(units, stall, assessed=lost)
     assert after[0][1].name != top.name and after[0][1].mechanism == "recovery"
     mine = next(s for s, e in after if e.name == top.name)
+    assert mine == -6.0  # inserted again elsewhere: only what was measured counts for it
     assert mine < next(s for s, e in rank_structural(units, stall) if e.name == top.name) - 5
     assert all(mine < s for s, e in after if e.mechanism == "recovery" and e.name.startswith("+") and e.name != top.name)
 
@@ -155,3 +156,16 @@ def test_within_a_family_the_unit_written_for_the_pattern_comes_first():
     completion = [e.name for e in ranked if e.mechanism == "completion"]
     assert completion[0] == "+completion.trust_vla_when_unseen"
     assert all(set(UNITS[n].ADDRESSES) <= set(FAMILIES_OF) for n in UNITS)  # every pattern a unit names exists
+
+
+def test_a_swap_gives_up_what_the_unit_it_takes_out_measured():
+    src = (REVISIONS / "initial_arm.py").read_text()
+    offers = ("ee", "gripper", "stopped", "failed", "skill", "holding")
+    child = apply_edits(src, insert(src, "completion.trust_vla_when_unseen").edits)
+    units = [e for e in space(child, offers=offers) if not e.changes]
+    back = family_hypotheses({"failure_counts": {"rolled_back": 4}, "failure_weights": {"rolled_back": 4.0},
+                              "failure_refs": {}})
+    kept = [{"revision": "+completion.trust_vla_when_unseen", "verdict": "supported", "targeted_effect": 13}]
+    score = {e.name: s for s, e in rank_structural(units, back, assessed=kept)}
+    swap = "completion.trust_vla_when_unseen->completion.keep_confirmed_when_unseen"
+    assert score["+completion.keep_confirmed_when_unseen"] - score[swap] == 13.0  # not -13: the swap once got its credit
