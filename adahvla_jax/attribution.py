@@ -170,7 +170,7 @@ class Shadows:
         if mine != theirs:  # the asks come first (what the decision was made from); where the
             # decision differs too, both parts moved at this boundary
             diff["asks"] = [[a[:2] for a in theirs], [a[:2] for a in mine]]
-            moved = "+".join(dict.fromkeys(ask_family(theirs, mine).split("+") + families_list(moved)))
+            moved = "+".join(dict.fromkeys(families_list(ask_family(theirs, mine)) + families_list(moved)))
         found = {"R": R, "diff": diff, "family": moved,
                  "child_tags": list(child.get("mechanisms", []))}  # explanation only
         if not world:  # other asks, the same decision: the child's world is still the parent's, so

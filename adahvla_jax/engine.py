@@ -30,7 +30,7 @@ from envs_mjx.render.cameras import REASONER_SIZE
 from executors.base import Context
 from harness.api import ReasonerError, ReasonerFatal, Task
 from harness.reasoners.base import is_privileged
-from harness.reasoners.schema import validate_reply
+from harness.reasoners.schema import reply_flags, validate_reply
 from harness.sandbox import HarnessPool
 
 EVIDENCE_SIZE = REASONER_SIZE  # rendered evidence frames: what a real VLM is shown (drawn once for both)
@@ -502,14 +502,6 @@ def padding(backend: str, B: int) -> int:
     if jax.default_backend() == "cpu":
         return 0
     return max(16, 1 << (B - 1).bit_length()) - B
-
-
-def reply_flags(reply: dict) -> dict:
-    """What the evidence keeps of a validated reply: its flags and direction, a plan's goal count
-    (not the free text, which the harness's own evidence string already carries)."""
-    if "goals" in reply:
-        return {"goals": len(reply["goals"])}
-    return {k: v for k, v in reply.items() if k != "evidence"}
 
 
 def payload_digest(payload: dict) -> str:

@@ -94,7 +94,7 @@ def fork_rows(world, carry, pairs: list[tuple[int, int]]):
             x = x if x.flags.writeable else x.copy()
             x[dst] = x[src]
             return x
-        return x.at[dst].set(x[src])
+        return _copy_rows(x, *bucket(src, dst))
     carry = jax.tree_util.tree_map(leaf, carry)
     for name in world.PER_ROW:
         rows = getattr(world, name)
@@ -107,6 +107,34 @@ def fork_rows(world, carry, pairs: list[tuple[int, int]]):
             for p, c in pairs:
                 rows[c] = copy.deepcopy(rows[p])
     return carry
+
+
+@jax.jit
+def _copy_rows(x, src, dst):
+    return x.at[dst].set(x[src])
+
+
+@jax.jit
+def _set_rows(x, dst, vals):
+    return x.at[dst].set(vals)
+
+
+def bucket(*rows: np.ndarray) -> list[np.ndarray]:
+    """Row index arrays (and row values) padded to the next power of two by repeating their last
+    entry, which writes the same value to the same row again: a JAX array's rows are set by one
+    jitted program per leaf shape and bucket, not a new eager one for every row count."""
+    k = len(rows[0])
+    pad = (1 << (k - 1).bit_length()) - k
+    return [np.concatenate([r, np.repeat(r[-1:], pad, axis=0)]) if pad else r for r in rows]
+
+
+def set_rows(x, dst: np.ndarray, vals: np.ndarray):
+    """``x`` with rows ``dst`` set to ``vals`` (numpy in place, a JAX array functionally)."""
+    if isinstance(x, np.ndarray):
+        x = x if x.flags.writeable else x.copy()
+        x[dst] = vals
+        return x
+    return _set_rows(x, *bucket(dst, vals))
 
 
 def can_follow(world, env_config, rendered) -> bool:

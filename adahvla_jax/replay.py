@@ -31,6 +31,7 @@ import msgpack
 import numpy as np
 
 from adahvla_jax.attribution import WORLD_FIELDS
+from adahvla_jax.follow import set_rows
 
 ROWS = "rows"  # the folder beside evidence/
 SUFFIX = ".rows"
@@ -248,13 +249,8 @@ class Replays:
         out, j = [], 0
         for x in leaves:  # the batched ones, in _batched's order
             if getattr(x, "ndim", 0) and x.shape[0] == n:
-                vals = np.stack([r[j] for r in recs])
+                x = set_rows(x, idx, np.stack([r[j] for r in recs]))
                 j += 1
-                if isinstance(x, np.ndarray):
-                    x = x if x.flags.writeable else x.copy()
-                    x[idx] = vals
-                else:
-                    x = x.at[idx].set(vals)
             out.append(x)
         return jax.tree_util.tree_unflatten(tree, out)
 

@@ -32,8 +32,13 @@ def _decisions(doc) -> list:
     return [tuple(r["handoff"][k] for k in WORLD_FIELDS) for r in doc["records"] if "handoff" in r]
 
 
-def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None) -> dict:
-    parent, child = _by_rollout(parent_dir), _by_rollout(child_dir)
+def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None, read_cache: dict | None = None) -> dict:
+    """The child's rollouts against its parent's on the same draws; ``read_cache`` ({folder:
+    rollouts}) keeps a parent's evidence read once for all its children assessed together."""
+    cache = {} if read_cache is None else read_cache
+    if parent_dir not in cache:
+        cache[parent_dir] = _by_rollout(parent_dir)
+    parent, child = cache[parent_dir], _by_rollout(child_dir)
     claimed = hypothesis_families(hypothesis)
     rows = []
     for key in sorted(set(parent) & set(child)):

@@ -6,7 +6,8 @@ Priority (for extension and for the final choice): the estimated SR gain over th
 targeted and overall effects, then the earlier index. The final choice is made among the candidates
 accepted: the initial harness, and every child whose race against its parent came out better (the
 paired interval above 0 at the race's level) and whose assessment attributed the effect to the
-family its hypothesis names (adapt.assess), whose parent was accepted too. A child that won
+family its hypothesis names (adapt.assess), whose parent was accepted too, or who raced better
+than its nearest accepted ancestor as well (adapt.race.against_ancestor). A child that won
 rollouts without a statistically better race, or whose change moved another family than it
 claims, is not chosen.
 """
@@ -86,12 +87,14 @@ class RevisionGraph:
                 a.get("targeted_effect", 0), a.get("overall_effect", 0), -node["index"])
 
     def accepted(self) -> list[dict]:
-        """The initial harness and every evaluated child accepted, as its parent was (see above)."""
+        """The initial harness and every evaluated child accepted, as its parent (or the ancestor
+        it also raced better than) was (see above)."""
         ok = set()
         for n in self.nodes:  # parents come before their children
             a = n.get("assessment") or {}
+            above = {n.get("parent"), ((n.get("race") or [{}])[-1].get("ancestor") or {}).get("index")}
             if n["status"] == "evaluated" and (n.get("parent") is None or (
-                    n["parent"] in ok and a.get("verdict") == "supported" and a.get("race") == "better")):
+                    above & ok and a.get("verdict") == "supported" and a.get("race") == "better")):
                 ok.add(n["index"])
         return [self.nodes[i] for i in sorted(ok)]
 

@@ -87,6 +87,14 @@ class Restart:
         self.graph.save()
         return node
 
+    def ancestor(self, node: dict) -> int | None:
+        """The nearest accepted ancestor of a child whose parent is not accepted (adapt.graph), which
+        the race compares it with too (adapt.race.against_ancestor); None otherwise."""
+        ok = {n["index"] for n in self.graph.accepted()}
+        if node["parent"] is None or node["parent"] in ok:
+            return None
+        return next(n["index"] for n in self.graph.lineage(node)[1:] if n["index"] in ok)
+
     def unreviewed(self) -> list[dict]:
         return [n for n in self.graph.nodes if n["review"] is None]
 
@@ -146,12 +154,12 @@ class Restart:
             self._assess_pending()
 
     def _assess_pending(self):
-        g = self.graph
+        g, read = self.graph, {}  # siblings read their parent's evidence once
         for n in g.nodes:
             if n["status"] != "evaluated" or n["parent"] is None or n["assessment"] is not None:
                 continue
             parent = g.nodes[n["parent"]]
-            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"])
+            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"], read)
             v = self.agents.judge(cmp, n)
             cmp.pop("rows")
             n["assessment"] = {**cmp, "verdict": v}
@@ -289,12 +297,14 @@ def review_round(restarts: list[Restart], log=print) -> None:
 def score_round(restarts: list[Restart], log=print) -> None:
     """Race every restart's pending candidates on the adaptation pool in ONE batch per stage, each
     with its restart's seed and reasoner, each child beside its parent as a shadow (attribution),
-    the parents extended to the draws their children reach (adapt.race)."""
+    the parents (and, for a child of an unaccepted parent, its nearest accepted ancestor) extended
+    to the draws their children reach (adapt.race)."""
     from adahvla_jax.evaluate import build_run
-    from adapt.race import decide, merge_stage, scored_rows, stages
+    from adapt.race import acted, against_ancestor, decide, merge_stage, scored_rows, stages
     todo = {_name(k, n): (k, r, n) for k, r in enumerate(restarts) for n in r.pending()}
     if not todo:
         return
+    ancestor = {name: r.ancestor(n) for name, (_, r, n) in todo.items()}  # where the parent is not accepted
     for _, r, n in todo.values():  # a step interrupted mid-batch is redone from scratch
         shutil.rmtree(r.adapt_dir(n), ignore_errors=True)
         n.pop("race", None)
@@ -308,8 +318,9 @@ def score_round(restarts: list[Restart], log=print) -> None:
     for k, size in enumerate(sizes):
         prefix = pool[:size]
         jobs = {}  # name -> (restart, node, the prefix's instances it lacks)
-        for _, (ri, r, n) in alive.items():
-            for node in [n] + ([r.graph.nodes[n["parent"]]] if n["parent"] is not None else []):
+        for name, (ri, r, n) in alive.items():
+            above = [r.graph.nodes[i] for i in (n["parent"], ancestor[name]) if i is not None]
+            for node in [n] + above:
                 have = scored_rows(r.adapt_dir(node))
                 missing = [i for i in prefix if i not in have]
                 if missing:
@@ -336,8 +347,12 @@ def score_round(restarts: list[Restart], log=print) -> None:
                 continue
             keep = set(prefix)
             rows_of = lambda node: {i: d for i, d in scored_rows(r.adapt_dir(node)).items() if i in keep}  # noqa: E731
-            call = decide(rows_of(r.graph.nodes[n["parent"]]), rows_of(n), len(sizes), k == len(sizes) - 1,
-                          first.acfg.min_gain)
+            last, n_acted = k == len(sizes) - 1, acted(r.adapt_dir(n), keep)
+            judge = lambda above: decide(rows_of(r.graph.nodes[above]), rows_of(n), len(sizes), last,  # noqa: E731
+                                         first.acfg.min_gain, n_acted, first=k == 0)
+            call = judge(n["parent"])
+            if ancestor[name] is not None:
+                call = against_ancestor(call, ancestor[name], judge(ancestor[name]), last)
             n.setdefault("race", []).append(call)
             if call["call"] != "continue":
                 alive.pop(name)

@@ -9,10 +9,19 @@ error rate (Bonferroni):
 
 - ``worse``: the interval lies below 0 and the exact sign test over the instances where the two
   differ rejects "no difference" -- dropped;
-- ``futile``: the interval cannot reach +``min_gain`` -- dropped (a child that never acts differs
-  from its parent by exactly 0 and is dropped at the first stage);
+- ``futile``: the interval cannot reach +``min_gain`` -- dropped; at the first stage (of several)
+  only where the child acted (its decisions differed from its shadow parent's,
+  adahvla_jax.attribution) in none of its rollouts (it is its parent so far) or in at least
+  ``MIN_ACTED``. A child's gain shows only where it acts: a behaviour that acts in a quarter of
+  the rollouts acts in about 6 of 24, where one lost rollout or none changed says nothing of its
+  gain, so it gets the next stage (three times the rollouts) before futility is judged;
 - ``better``: the interval lies above 0 and the sign test rejects -- promoted, raced no further;
 - otherwise it goes on to the next stage; past the last, ``inconclusive``.
+
+A child whose parent was not accepted (its race was not ``better``, or its assessment did not
+support it; adapt.graph) is also compared, on the same draws, with its nearest accepted ancestor
+(``ancestor`` in the stage's record): it is promoted only when it is better than both, else raced
+on; it is accepted as the ancestor's improvement or not at all.
 
 The acceptance rule is this statistical one: only a ``better`` child can be accepted (and its
 assessment must attribute the gain to the family its hypothesis names: adapt.assess).
@@ -27,6 +36,7 @@ from pathlib import Path
 from adahvla_jax.stats import paired_difference, rows, sign_test
 
 ALPHA = 0.05
+MIN_ACTED = 12  # rollouts a child must have acted in before the first stage may call it futile
 
 
 def stages(pool: int, wanted: tuple) -> list[int]:
@@ -35,8 +45,10 @@ def stages(pool: int, wanted: tuple) -> list[int]:
     return out or [pool]
 
 
-def decide(parent: dict, child: dict, n_stages: int, last: bool, min_gain: float) -> dict:
-    """A child's race decision after one stage, from {instance: {draw: success}} rows."""
+def decide(parent: dict, child: dict, n_stages: int, last: bool, min_gain: float, acted: int | None = None,
+           first: bool = False) -> dict:
+    """A child's race decision after one stage, from {instance: {draw: success}} rows; ``acted``:
+    in how many of the child's rollouts there it acted (None: unknown); ``first``: the first stage."""
     level = 1 - ALPHA / n_stages
     d = paired_difference(parent, child, level=level, what="the child and its parent")
     s = sign_test(parent, child, what="the child and its parent")
@@ -45,12 +57,21 @@ def decide(parent: dict, child: dict, n_stages: int, last: bool, min_gain: float
         call = "worse"
     elif d["low"] > 0 and significant:
         call = "better"
-    elif d["high"] < min_gain:
+    elif d["high"] < min_gain and (last or not first or acted is None or acted == 0 or acted >= MIN_ACTED):
         call = "futile"
     else:
         call = "inconclusive" if last else "continue"
     return {"n": d["n"], "draws": d["draws"], "diff": d["diff"], "low": d["low"], "high": d["high"],
-            "wins": s["wins"], "losses": s["losses"], "p": s["p"], "call": call}
+            "wins": s["wins"], "losses": s["losses"], "p": s["p"], "acted": acted, "call": call}
+
+
+def against_ancestor(call: dict, ancestor: int, vs_ancestor: dict, last: bool) -> dict:
+    """A stage's call for a child of an unaccepted parent: ``better`` only when it is better than
+    its nearest accepted ancestor too (else raced on to the last stage, there ``inconclusive``)."""
+    out = {**call, "ancestor": {"index": ancestor, **vs_ancestor}}
+    if call["call"] == "better" and vs_ancestor["call"] != "better":
+        out["call"] = "inconclusive" if last else "continue"
+    return out
 
 
 def merge_stage(stage_dir: Path, into: Path) -> dict:
@@ -80,3 +101,11 @@ def merge_stage(stage_dir: Path, into: Path) -> dict:
 def scored_rows(folder: Path) -> dict:
     f = folder / "results.json"
     return rows(json.loads(f.read_text())["per_instance"]) if f.exists() else {}
+
+
+def acted(folder: Path, instances: set) -> int:
+    """In how many of a child's rollouts on these instances its decisions (or asks) differed from
+    its shadow parent's (``divergence``, adahvla_jax.attribution)."""
+    f = folder / "results.json"
+    per = json.loads(f.read_text())["per_instance"] if f.exists() else []
+    return sum(1 for o in per if o["instance_id"] in instances and o.get("divergence"))

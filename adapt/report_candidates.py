@@ -79,11 +79,25 @@ def _verdict_html(node: dict) -> str:
                    f"{a.get('parent_successes')}.</p>")
     if race:
         out.append("<table class='race' border=1><tr><th>stage: pool instances</th><th>draws each</th>"
-                   "<th>SR difference to the parent (points) [paired 95 % interval]</th><th>call</th></tr>")
-        out += [f"<tr><td>{s.get('n')}</td><td>{s.get('draws')}</td><td>{_pp(s['diff'])} [{_pp(s['low'])}, "
-                f"{_pp(s['high'])}]</td><td>{html.escape(str(s.get('call')))}</td></tr>" for s in race]
+                   "<th>rollouts it acted in</th><th>SR difference to the parent (points) [paired 95 % "
+                   "interval]</th><th>to its accepted ancestor</th><th>call</th></tr>")
+        out += [f"<tr><td>{s.get('n')}</td><td>{s.get('draws')}</td><td>{_or_dash(s.get('acted'))}</td>"
+                f"<td>{_interval(s)}</td><td>{_ancestor(s.get('ancestor'))}</td>"
+                f"<td>{html.escape(str(s.get('call')))}</td></tr>" for s in race]
         out.append("</table>")
     return "".join(out) or "<p>Not raced (not scored).</p>"
+
+
+def _interval(s: dict) -> str:
+    return f"{_pp(s['diff'])} [{_pp(s['low'])}, {_pp(s['high'])}]"
+
+
+def _ancestor(a: dict | None) -> str:
+    return "-" if not a else f"c{a['index']:02d}: {_interval(a)}, {html.escape(str(a.get('call')))}"
+
+
+def _or_dash(v) -> str:
+    return "-" if v is None else str(v)
 
 
 def _results(d: Path) -> dict | None:

@@ -75,3 +75,11 @@ def validate_reply(kind: str, reply: Any) -> dict:
     if not isinstance(reply, dict):
         raise ValueError(f"{kind} reply must be a JSON object, got {type(reply).__name__}")
     return validator(reply)
+
+
+def reply_flags(reply: dict) -> dict:
+    """What the evidence keeps of a validated reply: its flags and direction, a plan's goal count
+    (not the free text, which the harness's own evidence string already carries)."""
+    if "goals" in reply:
+        return {"goals": len(reply["goals"])}
+    return {k: v for k, v in reply.items() if k != "evidence"}
