@@ -6,7 +6,12 @@ compilation cache) and ``python -m adahvla_jax.adapt``, each run as a user runs 
 
 For each command: the whole process's wall time (start-up and imports included), how many cores it
 kept busy (the CPU seconds of it and its reaped descendants over that wall time), and the breakdown
-the command itself records (evaluate: results.json "timing"; adapt: timings.json by phase). Writes
+the command itself records (evaluate: results.json "timing"; adapt: timings.json by phase), and a
+probe of the host's speed right before and after it (``probe``: bench.common.host_probe, in this
+process while nothing else of the bench runs). A shared VM's
+speed drifts: on the 2-core CPU two default adapt runs of one commit, the same search rollout for
+rollout, took 294.6 and 442.1 s half an hour apart, every phase (the pure-Python agents too) about
+1.4 times slower in the second; compare walls only beside their probes. Writes
 <out>/<device>_adapt_timing.json and a bar chart beside it.
 """
 
@@ -22,7 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.common import ROOT, device_info
+from bench.common import ROOT, device_info, host_probe
 
 
 TIMEOUT_S = None  # --timeout: a command still running then is stopped and recorded with rc 124
@@ -58,13 +63,15 @@ def evaluate_rows(tmp: Path, backend: str, repeats: int, env: dict) -> list[dict
         cmd = [sys.executable, "-m", "adahvla_jax.evaluate", "--suite", "navila-lh", "--split", "test",
                "--repeats", str(repeats), "--backend", backend, "--jax-cache", str(cache), "--no-progress",
                "--out", str(out)]
+        probe = host_probe()
         wall, rc, err, cpu = _run(cmd, env)
+        probe = {"before": probe, "after": host_probe()}
         res = json.loads((out / "results.json").read_text()) if rc == 0 else {}
         inner = res.get("wall_seconds", 0.0)
         parts = {**res.get("timing", {}), "process start-up, imports, suite, executor, plot": wall - inner}
         rows.append({"command": "evaluate", "label": label, "rc": rc, "wall_s": round(wall, 2), **_busy(wall, cpu),
                      "n_rollouts": res.get("n_rollouts"), "success_rate": res.get("success_rate"),
-                     "parts_s": {k: round(v, 2) for k, v in parts.items()}, "error": err if rc else ""})
+                     "parts_s": {k: round(v, 2) for k, v in parts.items()}, "probe": probe, "error": err if rc else ""})
     return rows
 
 
@@ -74,14 +81,16 @@ def adapt_rows(tmp: Path, backend: str, restarts: list[int], env: dict) -> list[
         out = tmp / f"adapt_{n}"
         cmd = [sys.executable, "-m", "adahvla_jax.adapt", "--restarts", str(n), "--backend", backend,
                "--jax-cache", str(tmp / "xla_cache"), "--out", str(out)]
+        probe = host_probe()
         wall, rc, err, cpu = _run(cmd, env)
+        probe = {"before": probe, "after": host_probe()}
         t = json.loads((out / "timings.json").read_text()) if rc == 0 else {"phases_s": {}, "wall_s": 0.0}
         sel = json.loads((out / "selected.json").read_text()) if rc == 0 else {}
         parts = {**t["phases_s"], "other (bookkeeping)": t.get("other_s", 0.0),
                  "process start-up, imports": wall - t["wall_s"]}
         rows.append({"command": "adapt", "label": f"--restarts {n}", "rc": rc, "wall_s": round(wall, 2), **_busy(wall, cpu),
                      "success_rate": sel.get("success_rate"), "parts_s": {k: round(v, 2) for k, v in parts.items()},
-                     "error": err if rc else ""})
+                     "probe": probe, "error": err if rc else ""})
     return rows
 
 
@@ -144,7 +153,9 @@ def main(argv=None) -> int:
                 save()
     plot(rows, args.out / f"{stem}.png", f"{info['device_kind']} ({backend}): where the main jobs' time goes")
     for r in rows:
+        pb = r["probe"]["before"]
         print(f"{r['command']:>8} {r['label']:<14} rc={r['rc']} {r['wall_s']:7.1f} s  {r['cores_busy']:.2f} cores busy  "
+              f"(probe before: python {pb['python_s']:.2f} s, numpy {pb['numpy_s']:.2f} s)  "
               + ", ".join(f"{k} {v:.1f}" for k, v in sorted(r["parts_s"].items(), key=lambda kv: -kv[1])[:4]))
     return 0 if all(r["rc"] == 0 for r in rows) else 1
 

@@ -166,3 +166,22 @@ def constant_ctrl(setup: Setup) -> np.ndarray:
     q0 = np.asarray(setup.env.qpos0, np.float32)
     return np.asarray(setup.loco.ctrl(cmd, q0, np.zeros((setup.batch, setup.env.model.nv), np.float32)),
                       np.float64)
+
+
+def host_probe(times: int = 5) -> dict:
+    """The host's speed: seconds of two fixed workloads, a pure-Python loop (the agents, harnesses,
+    bookkeeping) and a numpy chain of 256 x 256 products (the array work), each the median and the
+    fastest of ``times`` tries (a shared VM's speed moves within seconds too)."""
+    py, arr = [], []
+    for _ in range(times):
+        t, s = time.perf_counter(), 0
+        for i in range(1_000_000):
+            s += i * i
+        py.append(time.perf_counter() - t)
+        a = np.random.default_rng(0).standard_normal((256, 256))
+        t = time.perf_counter()
+        for _ in range(100):
+            a = np.tanh(a @ a / 256.0)
+        arr.append(time.perf_counter() - t)
+    return {"python_s": round(statistics.median(py), 4), "python_min_s": round(min(py), 4),
+            "numpy_s": round(statistics.median(arr), 4), "numpy_min_s": round(min(arr), 4)}

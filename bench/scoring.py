@@ -67,8 +67,9 @@ def main(argv=None) -> int:
                                rollout=RolloutConfig(repeats=3)), prestart=True)  # as the command lines do
     path = run.harness("initial")
     test, pool = run.suite["splits"]["test"], run.suite["splits"]["adapt"]
+    from bench.common import host_probe
     doc = {"bench": "scoring", "suite": args.suite, "backend": backend, "harness": "initial", **provenance(),
-           "parts": {}}
+           "probe": {"before": host_probe()}, "parts": {}}  # the host's speed (bench.adapt_timing)
     t = time.perf_counter()
     _score(run, path, test[:4], [0], 1, 4)  # compile what every later batch reuses
     doc["warm_up_s"] = round(time.perf_counter() - t, 2)
@@ -92,6 +93,7 @@ def main(argv=None) -> int:
             r = _score(run, path, ids, [0], 1, 128)
             doc["parts"]["scale"][str(n)] = r
             print(f"scale {n}:", json.dumps(r), flush=True)
+    doc["probe"]["after"] = host_probe()
     args.out.mkdir(parents=True, exist_ok=True)
     name = f"scoring_{doc['device'].lower().replace(' ', '-')}_{backend}"
     (args.out / f"{name}.json").write_text(json.dumps(doc, indent=1))
