@@ -144,3 +144,11 @@ def test_bench_engine_timing_clocks_the_real_loop():
     r = engine_timing.measure("mujoco", "base", 2, max_decisions=2)
     assert r["boundaries"] == 2 and sum(r["outcomes"].values()) == 2 and r["steps_per_s"] > 0
     assert r["per_boundary"]["segment_s"] > 0 and r["per_boundary"]["harness_reasoner_s"] > 0
+
+
+def test_bench_host_probe_reports_each_workload_median_and_fastest():
+    """The host speed probe printed beside every timed command (bench.common.host_probe)."""
+    from bench.common import host_probe
+    p = host_probe(times=3)
+    assert set(p) == {"python_s", "python_min_s", "numpy_s", "numpy_min_s"}
+    assert 0 < p["python_min_s"] <= p["python_s"] and 0 < p["numpy_min_s"] <= p["numpy_s"]
