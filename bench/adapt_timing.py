@@ -8,9 +8,9 @@ For each command: the whole process's wall time (start-up and imports included),
 kept busy (the CPU seconds of it and its reaped descendants over that wall time), and the breakdown
 the command itself records (evaluate: results.json "timing"; adapt: timings.json by phase), and a
 probe of the host's speed right before and after it (``probe``: bench.common.host_probe, in this
-process while nothing else of the bench runs). A shared VM's
-speed drifts: on the 2-core CPU two default adapt runs of one commit, the same search rollout for
-rollout, took 294.6 and 442.1 s half an hour apart, every phase (the pure-Python agents too) about
+process while nothing else of the bench runs). A shared VM's speed drifts: on the 2-core CPU two
+default adapt runs of the same code, the same search rollout for rollout, took 294.6 and 447.5 s
+half an hour apart, every phase (the pure-Python agents too) about
 1.4 times slower in the second; compare walls only beside their probes. Writes
 <out>/<device>_adapt_timing.json and a bar chart beside it.
 """
@@ -39,15 +39,18 @@ def _cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def _run(cmd: list[str], env: dict) -> tuple[float, int, str, float]:
-    """Wall seconds, exit status, the end of stderr, and the CPU seconds the command used."""
+def _run(cmd: list[str], env: dict) -> tuple[float, int, str, float, dict]:
+    """Wall seconds, exit status, the end of stderr, the CPU seconds the command used, and the host
+    probe right before and after it."""
+    before = host_probe()
     t, cpu = time.perf_counter(), _cpu_s()
     try:
         p = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=TIMEOUT_S)
+        wall, rc, err = time.perf_counter() - t, p.returncode, p.stderr[-2000:]
     except subprocess.TimeoutExpired as e:
         err = e.stderr.decode(errors="replace") if isinstance(e.stderr, bytes) else (e.stderr or "")
-        return time.perf_counter() - t, 124, f"stopped after {TIMEOUT_S} s\n" + err[-2000:], _cpu_s() - cpu
-    return time.perf_counter() - t, p.returncode, p.stderr[-2000:], _cpu_s() - cpu
+        wall, rc, err = time.perf_counter() - t, 124, f"stopped after {TIMEOUT_S} s\n" + err[-2000:]
+    return wall, rc, err, _cpu_s() - cpu, {"before": before, "after": host_probe()}
 
 
 def _busy(wall: float, cpu: float) -> dict:
@@ -63,9 +66,7 @@ def evaluate_rows(tmp: Path, backend: str, repeats: int, env: dict) -> list[dict
         cmd = [sys.executable, "-m", "adahvla_jax.evaluate", "--suite", "navila-lh", "--split", "test",
                "--repeats", str(repeats), "--backend", backend, "--jax-cache", str(cache), "--no-progress",
                "--out", str(out)]
-        probe = host_probe()
-        wall, rc, err, cpu = _run(cmd, env)
-        probe = {"before": probe, "after": host_probe()}
+        wall, rc, err, cpu, probe = _run(cmd, env)
         res = json.loads((out / "results.json").read_text()) if rc == 0 else {}
         inner = res.get("wall_seconds", 0.0)
         parts = {**res.get("timing", {}), "process start-up, imports, suite, executor, plot": wall - inner}
@@ -81,9 +82,7 @@ def adapt_rows(tmp: Path, backend: str, restarts: list[int], env: dict) -> list[
         out = tmp / f"adapt_{n}"
         cmd = [sys.executable, "-m", "adahvla_jax.adapt", "--restarts", str(n), "--backend", backend,
                "--jax-cache", str(tmp / "xla_cache"), "--out", str(out)]
-        probe = host_probe()
-        wall, rc, err, cpu = _run(cmd, env)
-        probe = {"before": probe, "after": host_probe()}
+        wall, rc, err, cpu, probe = _run(cmd, env)
         t = json.loads((out / "timings.json").read_text()) if rc == 0 else {"phases_s": {}, "wall_s": 0.0}
         sel = json.loads((out / "selected.json").read_text()) if rc == 0 else {}
         parts = {**t["phases_s"], "other (bookkeeping)": t.get("other_s", 0.0),
