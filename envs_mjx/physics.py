@@ -20,6 +20,7 @@ import mujoco
 import numpy as np
 
 from envs_mjx.jax_setup import inline_lapack, physics_precision
+from envs_mjx.ray_scene import ray_scene
 
 BACKENDS = ("mjx", "mujoco")
 _STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
@@ -151,6 +152,8 @@ class CPhysics:
         self.nstate = mujoco.mj_stateSize(model, _STATE)
         self.camera = camera
         self._geomgroup = np.array(camera.geomgroup, np.uint8)
+        self._scenes: dict = {}  # instance -> its RayScene or None, made at its first cast
+        self._ray_work = [{} for _ in range(self.nthread)]  # each cast thread's small models
 
     def close(self):
         self._inline.close()
@@ -216,8 +219,12 @@ class CPhysics:
                 origin = d.xpos[cam.body] + r @ cam.offset
                 vec = np.ascontiguousarray((cam.rays @ r.T).reshape(-1))
                 g, dd = gid[b], np.empty(nray)
-                mujoco.mj_multiRay(self.models[b], d, origin, vec, self._geomgroup, 1, cam.body, g, dd,
-                                   None, nray, cam.range)
+                scene = self._ray_scene(b, d)
+                if scene is not None and origin[2] >= 0:  # the same hits, fewer geoms visited
+                    scene.cast(self._ray_work[k], origin, vec, self._geomgroup, nray, cam.range, g, dd)
+                else:
+                    mujoco.mj_multiRay(self.models[b], d, origin, vec, self._geomgroup, 1, cam.body, g, dd,
+                                       None, nray, cam.range)
                 dist[b] = np.where(g < 0, cam.range, np.minimum(dd, cam.range))
         if self.nthread == 1 or len(todo) < 2:
             for k in range(self.nthread):
@@ -225,6 +232,13 @@ class CPhysics:
         else:
             list(self._pool().map(work, range(self.nthread)))
         return gid, dist
+
+    def _ray_scene(self, b: int, d):
+        """Instance b's RayScene (envs_mjx.ray_scene), made at its first cast from d (its kinematics
+        just run): None where its full model is cast against."""
+        if b not in self._scenes:
+            self._scenes[b] = ray_scene(self.models[b], d, self.camera.body, self.camera.geomgroup, self.camera.range)
+        return self._scenes[b]
 
     def _pool(self):
         if getattr(self, "_threads", None) is None:
