@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     test, pool = run.suite["splits"]["test"], run.suite["splits"]["adapt"]
     from bench.common import host_probe
     doc = {"bench": "scoring", "suite": args.suite, "backend": backend, "harness": "initial", **provenance(),
-           "probe": {"before": host_probe()}, "parts": {}}  # the host's speed (bench.adapt_timing)
+           "probe": {"before": host_probe()}, "parts": {}}  # the host's speed (bench.common.host_probe)
     t = time.perf_counter()
     _score(run, path, test[:4], [0], 1, 4)  # compile what every later batch reuses
     doc["warm_up_s"] = round(time.perf_counter() - t, 2)

@@ -7,7 +7,7 @@ from adapt.race import MIN_ACTED, against_ancestor, decide
 
 
 def _rows(n, wins=(), losses=()):
-    parent = {f"i{k}": {(0, 0): 0.0 if k in wins else 1.0 if k in losses else 0.0} for k in range(n)}
+    parent = {f"i{k}": {(0, 0): 1.0 if k in losses else 0.0} for k in range(n)}
     child = {f"i{k}": {(0, 0): 1.0 if k in wins else 0.0} for k in range(n)}
     return parent, child
 
