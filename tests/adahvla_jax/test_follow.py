@@ -193,7 +193,7 @@ def _shown_frames_checked(monkeypatch):
     """Every frame a reasoner is shown stays the frame of its boundary (a record written into
     arrays that earlier views hold would change them): (first hashes, changed (key, R)) filled
     in as the asks come."""
-    from adahvla_jax.engine import Reasoners
+    from adahvla_jax.reasoner_service import Reasoners
     first, changed, ask = {}, [], Reasoners.__call__
 
     def checked(self, key, kind, payload):

@@ -12,7 +12,7 @@ import jax
 import numpy as np
 import pytest
 
-from adahvla_jax.engine import Reasoners
+from adahvla_jax.reasoner_service import Reasoners
 from harness.reasoners.base import FrameView
 from tests.fake_chat_server import http_error, server  # noqa: F401 - the fixture
 

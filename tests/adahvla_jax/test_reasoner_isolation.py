@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from adahvla_jax.engine import Reasoners
+from adahvla_jax.reasoner_service import Reasoners
 from harness.reasoners.base import FrameView
 
 

@@ -199,7 +199,8 @@ def test_a_batch_log_is_written_to_every_folder_and_counted_once(server, tmp_pat
 
 
 def test_engine_counts_unavailable_asks_in_the_outcome_and_summary(server):
-    from adahvla_jax.engine import Outcome, Reasoners
+    from adahvla_jax.engine import Outcome
+    from adahvla_jax.reasoner_service import Reasoners
     from adahvla_jax.summary import summarize
     from adahvla_jax.worlds import get_world
     server.set(http_error(400))  # refused, not fatal (a 401 stops the run: ReasonerFatal)
