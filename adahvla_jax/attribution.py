@@ -92,13 +92,19 @@ def recorded_rollouts(folder, digest: str) -> dict:
     folder's evidence (evidence written before asks were recorded gives none: its shadows are stepped)."""
     from pathlib import Path
 
-    from adahvla_jax.evidence import read
+    from adahvla_jax.evidence import derived
     out = {}
     for f in sorted((Path(folder) / "evidence").glob("*.msgpack")):
-        doc = read(f)
-        if doc.get("harness_digest") == digest and doc.get("asks_recorded"):
-            out[(doc["instance"], doc["seed"], doc["repeat"])] = recorded(doc)
+        theirs, draw, record = derived(f, _as_shadow)
+        if theirs == digest and record is not None:
+            out[draw] = record
     return out
+
+
+def _as_shadow(doc: dict) -> tuple:
+    """A rollout's revision digest, draw and ``recorded`` (None where its asks were not recorded)."""
+    return (doc.get("harness_digest"), (doc["instance"], doc["seed"], doc["repeat"]),
+            recorded(doc) if doc.get("asks_recorded") else None)
 
 
 class Shadows:

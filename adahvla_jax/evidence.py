@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import os
 import re
+from collections import OrderedDict
 from pathlib import Path
+from typing import Any, Callable
 
 import cv2
 import msgpack
@@ -115,6 +117,30 @@ def read(path: Path | str) -> dict:
         if "frame_jpeg" not in r and src is not None and "frame_jpeg" in src:
             r["frame_jpeg"] = src["frame_jpeg"]
     return doc
+
+
+_DERIVED: OrderedDict = OrderedDict()  # (path, what) -> (the file's identity, what it gave)
+DERIVED_FILES = 4096  # results kept (least recently used go first)
+
+
+def derived(path: Path | str, what: Callable[[dict], Any]) -> Any:
+    """``what(read(path))``, computed once while the file stays the same one: a parent's evidence is
+    read by attribution, assessment and analysis at every race stage and round, and decoding it
+    costs more than what they take from it. Evidence is replaced whole, never rewritten in place
+    (``EvidenceLog.outcome``), so a new write is a new identity (inode, mtime, size). ``what`` must
+    be a pure function of the document, and its result is shared: callers only read it."""
+    st = os.stat(path)
+    key, ident = (os.fspath(path), what), (st.st_ino, st.st_mtime_ns, st.st_size)
+    hit = _DERIVED.get(key)
+    if hit is not None and hit[0] == ident:
+        _DERIVED.move_to_end(key)
+        return hit[1]
+    value = what(read(path))
+    _DERIVED[key] = (ident, value)
+    _DERIVED.move_to_end(key)
+    while len(_DERIVED) > DERIVED_FILES:
+        _DERIVED.popitem(last=False)
+    return value
 
 
 def sample(doc: dict, n: int = 6) -> list[dict]:

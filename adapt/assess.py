@@ -17,19 +17,21 @@ from __future__ import annotations
 from pathlib import Path
 
 from adahvla_jax.attribution import WORLD_FIELDS, families, hypothesis_families
-from adahvla_jax.evidence import read
+from adahvla_jax.evidence import derived
 
 
 def _by_rollout(evidence_dir: Path) -> dict:
     out = {}
     for f in sorted(Path(evidence_dir).glob("*.msgpack")):
-        doc = read(f)
-        out[(doc["instance"], doc.get("seed"), doc["repeat"])] = doc
+        draw, rollout = derived(f, _assessed)
+        out[draw] = rollout
     return out
 
 
-def _decisions(doc) -> list:
-    return [tuple(r["handoff"][k] for k in WORLD_FIELDS) for r in doc["records"] if "handoff" in r]
+def _assessed(doc: dict) -> tuple:
+    """What a comparison reads of a rollout: its draw, outcome and decisions."""
+    decisions = [tuple(r["handoff"][k] for k in WORLD_FIELDS) for r in doc["records"] if "handoff" in r]
+    return (doc["instance"], doc.get("seed"), doc["repeat"]), {"outcome": doc["outcome"], "decisions": decisions}
 
 
 def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None, read_cache: dict | None = None) -> dict:
@@ -48,7 +50,7 @@ def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None, read_cac
         trigger = div.get("R") if u else None
         moved = div.get("family")  # None where the shadow itself failed: nothing attributable
         if u:
-            dp, dc = _decisions(p), _decisions(c)
+            dp, dc = p["decisions"], c["decisions"]
             n = min(trigger, len(dp), len(dc))
             v = int(dp[:n] != dc[:n] or (trigger > len(dp)))
         else:

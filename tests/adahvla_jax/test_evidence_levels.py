@@ -1,5 +1,6 @@
 """Evidence size: a repeated frame is stored once and read back whole; --evidence decisions keeps no
-frames, none writes nothing; no level changes a rollout; the evidence CLI's errors are one line."""
+frames, none writes nothing; no level changes a rollout; the evidence CLI's errors are one line;
+what is derived from a file is kept while the file is the same one."""
 
 from __future__ import annotations
 
@@ -92,3 +93,20 @@ def test_the_evidence_keeps_what_the_harness_was_told(tmp_path):
                 assert set(reply) == shapes[kind]
                 n += 1
     assert n > 0
+
+
+def test_derived_is_computed_once_per_written_file_and_again_after_a_rewrite(tmp_path, monkeypatch):
+    from adahvla_jax import evidence
+    calls = []
+
+    def count(doc):
+        calls.append(doc["key"])
+        return len(doc["records"])
+    frame = np.zeros((30, 40, 3), np.uint8)
+    f = _write(tmp_path, "frames", [frame] * 3)
+    assert evidence.derived(f, count) == evidence.derived(f, count) == 3 and len(calls) == 1
+    f2 = _write(tmp_path, "frames", [frame] * 5)  # the same rollout written again (os.replace)
+    assert f2 == f and evidence.derived(f, count) == 5 and len(calls) == 2
+    monkeypatch.setattr(evidence, "DERIVED_FILES", 1)  # the oldest result goes first
+    g = _write(tmp_path, "decisions", [frame] * 2)
+    assert evidence.derived(g, count) == 2 and evidence.derived(f, count) == 5 and len(calls) == 4
