@@ -125,7 +125,7 @@ DERIVED_FILES = 4096  # results kept (least recently used go first)
 
 def derived(path: Path | str, what: Callable[[dict], Any]) -> Any:
     """``what(read(path))``, computed once while the file stays the same one: a parent's evidence is
-    read by attribution, assessment and analysis at every race stage and round, and decoding it
+    read by attribution and assessment at every race stage and round, and decoding it
     costs more than what they take from it. Evidence is replaced whole, never rewritten in place
     (``EvidenceLog.outcome``), so a new write is a new identity (inode, mtime, size). ``what`` must
     be a pure function of the document, and its result is shared: callers only read it."""

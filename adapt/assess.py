@@ -34,13 +34,10 @@ def _assessed(doc: dict) -> tuple:
     return (doc["instance"], doc.get("seed"), doc["repeat"]), {"outcome": doc["outcome"], "decisions": decisions}
 
 
-def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None, read_cache: dict | None = None) -> dict:
-    """The child's rollouts against its parent's on the same draws; ``read_cache`` ({folder:
-    rollouts}) keeps a parent's evidence read once for all its children assessed together."""
-    cache = {} if read_cache is None else read_cache
-    if parent_dir not in cache:
-        cache[parent_dir] = _by_rollout(parent_dir)
-    parent, child = cache[parent_dir], _by_rollout(child_dir)
+def compare(parent_dir: Path, child_dir: Path, hypothesis: dict | None) -> dict:
+    """The child's rollouts against its parent's on the same draws (a parent's files are decoded
+    once for all its children: adahvla_jax.evidence.derived)."""
+    parent, child = _by_rollout(parent_dir), _by_rollout(child_dir)
     claimed = hypothesis_families(hypothesis)
     rows = []
     for key in sorted(set(parent) & set(child)):

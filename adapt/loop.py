@@ -154,12 +154,12 @@ class Restart:
             self._assess_pending()
 
     def _assess_pending(self):
-        g, read = self.graph, {}  # siblings read their parent's evidence once
+        g = self.graph
         for n in g.nodes:
             if n["status"] != "evaluated" or n["parent"] is None or n["assessment"] is not None:
                 continue
             parent = g.nodes[n["parent"]]
-            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"], read)
+            cmp = compare(self.adapt_dir(parent) / "evidence", self.adapt_dir(n) / "evidence", n["hypothesis"])
             v = self.agents.judge(cmp, n)
             cmp.pop("rows")
             n["assessment"] = {**cmp, "verdict": v}
