@@ -16,6 +16,7 @@ import os
 import sys
 from pathlib import Path
 
+from adahvla_jax.interrupt import catch as catch_interrupt, check as check_interrupt
 from envs_mjx.jax_setup import add_cache_option  # noqa: F401 - adapt.cli's too
 
 
@@ -211,8 +212,11 @@ def register_worlds(specs) -> None:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    catch_interrupt()
     try:
-        return _main(args)
+        rc = _main(args)
+        check_interrupt()  # one that was raised where it was dropped: the work did not stop, but it was asked to
+        return rc
     except KeyboardInterrupt:  # also during start-up (imports, JAX), before anything is written
         print(f"\ninterrupted: nothing of this evaluation was kept{f' in {args.out}' if args.out else ''}; "
               "run the same command again to start it over", file=sys.stderr)

@@ -21,6 +21,7 @@ import numpy as np
 from adahvla_jax.attribution import Shadows
 from adahvla_jax.evidence import EvidenceLog
 from adahvla_jax.follow import Followers, can_follow, fork_rows
+from adahvla_jax.interrupt import check as check_interrupt
 from adahvla_jax.reasoner_service import Reasoners
 from adahvla_jax.replay import Replays, RowLog
 from adahvla_jax.worlds.boundary_frames import wants_rendered_frames
@@ -389,6 +390,7 @@ def run_batch(items: list[Item], suite: dict, env_config, executor, revisions: d
             if not batch.decide(R):
                 break
             batch.advance(R)
+            check_interrupt()  # a Ctrl-C that a callback dropped (adahvla_jax.interrupt)
             if progress is not None:
                 progress(R, batch.running())
         return batch.finish()

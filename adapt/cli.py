@@ -20,6 +20,7 @@ from pathlib import Path
 
 from adahvla_jax.cli import (add_cache_option, add_evidence_frames_option, add_processes_option, add_reasoner_options,
                              add_spend_option, parse_seeds, positive_int)
+from adahvla_jax.interrupt import catch as catch_interrupt, check as check_interrupt
 from adapt.graph import atomic_write
 from adapt.run_folder import _check_earlier_run, _resume_args, saved_args, where_it_resumes
 
@@ -416,8 +417,11 @@ def main(argv=None) -> int:
     if args.no_progress:
         from adahvla_jax.progress import disable
         disable()
+    catch_interrupt()
     try:
-        return _main(ap, args)
+        rc = _main(ap, args)
+        check_interrupt()  # one that was raised where it was dropped: the work did not stop, but it was asked to
+        return rc
     except KeyboardInterrupt:  # also during start-up (imports, JAX compiles)
         out = args.resume or args.out
         if (Path(out) / "config.json").exists():

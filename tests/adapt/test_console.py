@@ -1,5 +1,5 @@
 """The console of the main job: Ctrl-C stops within seconds with one line naming --resume (no
-traceback); --resume says where it goes on; a folder of another run is refused in one line; the
+traceback), also one that Python dropped in a gc callback; --resume says where it goes on; a folder of another run is refused in one line; the
 progress bar counts rollouts that ended, out of the batch."""
 
 from __future__ import annotations
@@ -43,6 +43,34 @@ def test_ctrl_c_is_one_line_naming_resume_and_resume_says_where(tmp_path):
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"error: {out} already holds a run with other arguments (budget); continue it with "
         f"`python -m adahvla_jax.adapt --resume {out}`, or choose another --out"]
+
+
+DROPPED = """
+import gc, os, signal
+from adahvla_jax import interrupt
+{install}
+def callback(phase, info):  # a Ctrl-C handled inside a gc callback (JAX has one) is printed and dropped
+    if phase == "start":
+        gc.callbacks.remove(callback)
+        os.kill(os.getpid(), signal.SIGINT)
+        sum(range(10))
+gc.callbacks.append(callback)
+gc.collect()
+try:
+    interrupt.check()
+    print("went on")
+except KeyboardInterrupt:
+    print("stopped")
+"""
+
+
+def test_a_ctrl_c_that_a_gc_callback_dropped_stops_the_run_at_the_next_check():
+    def run(install):
+        return subprocess.run([sys.executable, "-c", DROPPED.format(install=install)], capture_output=True,
+                              text=True, timeout=60)
+    caught, bare = run("interrupt.catch()"), run("")
+    assert caught.stdout.strip() == "stopped" and "KeyboardInterrupt" in caught.stderr, caught
+    assert bare.stdout.strip() == "went on", bare  # what the check is for: Python alone drops it
 
 
 def test_resume_says_where_it_goes_on(tmp_path):
