@@ -69,8 +69,8 @@ def test_a_ctrl_c_that_a_gc_callback_dropped_stops_the_run_at_the_next_check():
         return subprocess.run([sys.executable, "-c", DROPPED.format(install=install)], capture_output=True,
                               text=True, timeout=60)
     caught, bare = run("interrupt.catch()"), run("")
-    assert caught.stdout.strip() == "stopped" and "KeyboardInterrupt" in caught.stderr, caught
-    assert bare.stdout.strip() == "went on", bare  # what the check is for: Python alone drops it
+    assert caught.stdout.strip() == "stopped" and caught.stderr == "", caught  # and the dropped one is not printed
+    assert bare.stdout.strip() == "went on" and "KeyboardInterrupt" in bare.stderr, bare  # Python alone drops it
 
 
 def test_resume_says_where_it_goes_on(tmp_path):
