@@ -73,9 +73,9 @@ def main(argv=None) -> int:
     doc = {"bench": "scoring", "suite": args.suite, "backend": backend, "harness": "initial", **provenance(),
            "probe": {"before": host_probe()}, "parts": {}}  # the host's speed (bench.common.host_probe)
     t = time.perf_counter()
-    # compile what every later batch reuses, in every local process: a batch of two shares' items
-    from adahvla_jax.local_pool import MIN_SHARE
-    _score(run, path, test[:2 * MIN_SHARE], [0], 1, 4)
+    # compile what every later batch reuses, in every local process: a batch with a share for each
+    from adahvla_jax.local_pool import MAX_PROCESSES, MIN_SHARE, cores
+    _score(run, path, test, [0], -(-min(cores(), MAX_PROCESSES) * MIN_SHARE // len(test)), 4)
     doc["warm_up_s"] = round(time.perf_counter() - t, 2)
     if "evaluate" in args.parts:
         doc["parts"]["evaluate"] = _score(run, path, test, [0], 3, 128)
