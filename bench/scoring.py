@@ -13,11 +13,10 @@
 - ``scale``: the same harness on 24, 96 and 240 instances x 1 seed, whole episodes: wall time per
   rollout must fall or stay flat as the batch grows. Target: 240 in <= 45 s.
 
-Every part is warm: a first small batch, split like the later ones, compiles in the calling
-process and in the local processes (each compiles its own programs in its first share; a batch
-too small to split warmed only the caller, and the evaluate part then waited 4.2 s for the other
-process's compilation). The persistent compilation cache is off, so the figures do not depend on
-an earlier run. The local processes start while the run builds, as in the command lines. Writes ``bench/results/scoring_<device>_<backend>.json``
+Every part is warm: the evaluate part's batch, cut to 4 boundaries, first compiles in the calling
+process and in every local process (each compiles its own programs in its first share). The
+persistent compilation cache is off, so the figures do not depend on an earlier run. The local
+processes start while the run builds, as in the command lines. Writes ``bench/results/scoring_<device>_<backend>.json``
 and a PNG beside it.
 """
 
@@ -73,9 +72,7 @@ def main(argv=None) -> int:
     doc = {"bench": "scoring", "suite": args.suite, "backend": backend, "harness": "initial", **provenance(),
            "probe": {"before": host_probe()}, "parts": {}}  # the host's speed (bench.common.host_probe)
     t = time.perf_counter()
-    # compile what every later batch reuses, in every local process: a batch with a share for each
-    from adahvla_jax.local_pool import MAX_PROCESSES, MIN_SHARE, cores
-    _score(run, path, test, [0], -(-min(cores(), MAX_PROCESSES) * MIN_SHARE // len(test)), 4)
+    _score(run, path, test, [0], 3, 4)  # split as the evaluate part is: every local process compiles
     doc["warm_up_s"] = round(time.perf_counter() - t, 2)
     if "evaluate" in args.parts:
         doc["parts"]["evaluate"] = _score(run, path, test, [0], 3, 128)
